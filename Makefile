@@ -1,0 +1,32 @@
+# zenav: two commands on a fresh machine (each sets up .venv on first use).
+#   make train   -- the main job: `zenav train` with its embedded defaults
+#   make test    -- the whole test suite
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: train test bench venv clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	# torch first and pinned: 2.13.0 is a local CPU wheel here, anything else downloads GBs
+	$(BIN)/pip install --quiet "torch==2.13.0"
+	$(BIN)/pip install --quiet -e ".[dev]"
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+train: $(STAMP)
+	$(BIN)/zenav train $(ARGS)
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q $(ARGS)
+
+bench: $(STAMP)
+	$(BIN)/zenav bench sim
+	$(BIN)/zenav bench learner
+
+clean:
+	rm -rf $(VENV) runs

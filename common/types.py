@@ -1,0 +1,103 @@
+"""Data that crosses component boundaries: batches of arrays and the small Protocols between roles.
+
+Batches are NamedTuples of numpy arrays (STYLE 5), never loose dicts. The Protocols are the
+seams between the actor, the learner and a transport (STYLE 4): the same actor and learner
+code runs over the in-process transport (tests, `--transport inproc`) and over Zenoh.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple, Protocol
+
+import numpy as np
+
+OBS_DIM = 25
+"""21 lidar sector minima + goal distance + goal bearing + last v + last w (paper §3.1)."""
+ACT_DIM = 2
+"""Normalised (v, w) in [-1, 1]^2 (paper §3.2)."""
+
+
+class TransitionBatch(NamedTuple):
+    """N transitions, row-aligned. Terminated and truncated stay separate (a time limit is not a terminal)."""
+
+    obs: np.ndarray  # (N, OBS_DIM) float32
+    actions: np.ndarray  # (N, ACT_DIM) float32, normalised to [-1, 1]
+    rewards: np.ndarray  # (N,) float32
+    next_obs: np.ndarray  # (N, OBS_DIM) float32, the real next observation (not the reset one)
+    terminations: np.ndarray  # (N,) bool: goal or collision
+    truncations: np.ndarray  # (N,) bool: step limit
+
+    def __len__(self) -> int:  # type: ignore[override]
+        return int(self.rewards.shape[0])
+
+
+class EpisodeSummary(NamedTuple):
+    """One finished episode as an actor reports it."""
+
+    episode_return: float
+    length: int
+    outcome: str  # "success" | "collision" | "timeout"
+    path_length: float
+    reward_terms: dict[str, float]  # summed over the episode, e.g. {"r_vel": ..., "r_map": ...}
+    policy_version: int
+
+
+class WeightsMessage(NamedTuple):
+    """A versioned policy snapshot: `state` is a flat {name: float32 ndarray} of the actor network."""
+
+    version: int
+    state: dict[str, np.ndarray]
+    meta: dict[str, Any]  # algo, profile, hidden sizes: enough to build the network
+
+
+class TransitionSink(Protocol):
+    """Where an actor sends experience.
+
+    Call order: `publish_transitions(...)` and `publish_episodes(...)` any number of times, in any
+    order, then `close()` once. `wait_for_credit()` is called before each publish and blocks
+    while the learner asks actors to slow down (flow control).
+    """
+
+    def wait_for_credit(self, timeout: float | None = None) -> bool: ...
+
+    def publish_transitions(self, batch: TransitionBatch, policy_version: int) -> None: ...
+
+    def publish_episodes(self, episodes: list[EpisodeSummary]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class WeightSource(Protocol):
+    """Where an actor gets policy weights.
+
+    Call order: `fetch(timeout)` once at start (blocks until a learner answers or the timeout
+    passes, returning None then), then `latest()` as often as wanted: it returns the newest
+    weights received since the previous call, or None if nothing newer arrived.
+    """
+
+    def fetch(self, timeout: float) -> WeightsMessage | None: ...
+
+    def latest(self) -> WeightsMessage | None: ...
+
+    def close(self) -> None: ...
+
+
+class TransitionStream(Protocol):
+    """The learner's view of incoming experience.
+
+    Call order: `drain(max_items)` repeatedly; each call returns the validated items that arrived
+    since the last call (TransitionBatch with its sender id and policy version, or EpisodeSummary
+    lists). `close()` once at the end.
+    """
+
+    def drain(self, max_items: int | None = None) -> list[tuple[str, int, TransitionBatch | list[EpisodeSummary]]]: ...
+
+    def close(self) -> None: ...
+
+
+class WeightPublisher(Protocol):
+    """The learner as a weight source: `publish(msg)` after every N updates; late joiners get the last one."""
+
+    def publish(self, msg: WeightsMessage) -> None: ...
+
+    def close(self) -> None: ...
