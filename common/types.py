@@ -101,3 +101,27 @@ class WeightPublisher(Protocol):
     def publish(self, msg: WeightsMessage) -> None: ...
 
     def close(self) -> None: ...
+
+
+class ReplaySample(NamedTuple):
+    """A uniform sample from the replay buffer, as the update functions take it (numpy, float32)."""
+
+    obs: np.ndarray  # (B, OBS_DIM)
+    actions: np.ndarray  # (B, ACT_DIM)
+    rewards: np.ndarray  # (B,)
+    next_obs: np.ndarray  # (B, OBS_DIM)
+    terminations: np.ndarray  # (B,) float32 1.0 where the episode really ended (not on truncation)
+
+
+class CreditPublisher(Protocol):
+    """Learner-side flow control (Reverb's SampleToInsertRatio, made distributed).
+
+    `publish_credits({actor_id: allowed})` tells each actor the cumulative number of transitions
+    it may have sent so far; an actor whose sent count reaches its allowance blocks in
+    `TransitionSink.wait_for_credit` until a larger allowance arrives. Actors not named keep
+    their last allowance (a new actor starts with the transport's initial credit).
+    """
+
+    def publish_credits(self, credits: dict[str, int]) -> None: ...
+
+    def close(self) -> None: ...
