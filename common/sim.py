@@ -1,0 +1,274 @@
+"""The batched navigation simulator: K differential-drive robots with lidar and SLAM grids on one map.
+
+`NavBatch` is the one implementation behind the single Gymnasium env (K = 1) and the vector env
+(K envs stepped by one call). It owns kinematics (unicycle, exact arc integration over a fixed
+dt), collision (disc footprint against the map geometry), the lidar, the SLAM grids, the
+rewards and the observation. It never sleeps and never resets on its own: the envs decide.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.lidar import cast_rays, distance_to_obstacles, sector_minima
+from common.maps import MapError, NavMap, load_map
+from common.rewards import REWARD_NAMES, REWARD_TERMS, RewardConfig, RewardInputs, compute_rewards
+from common.slam import OccupancyGrids, SlamConfig
+from common.types import OBS_DIM
+
+
+@dataclass
+class EnvConfig:
+    map: str = "train"
+    """Built-in map name (train, sparse, cluttered, empty) or a native/ROS map YAML path."""
+    reward: str = "dense"
+    """sparse | slam | dense (Table 2)."""
+    dt: float = 0.1
+    """Simulated seconds per step."""
+    max_steps: int = 300
+    """Episode step limit; reaching it truncates (never terminates)."""
+    robot_radius: float = 0.25
+    """Disc footprint radius, metres (a Pioneer 3-DX is about 0.45 x 0.38 m)."""
+    v_max: float = 1.0
+    """Linear velocity for action +1; action -1 is 0 m/s (§3.2)."""
+    w_max: float = math.pi / 2
+    """Angular velocity magnitude for action +/-1, rad/s (§3.2)."""
+    num_beams: int = 63
+    """Lidar beams over the field of view; a multiple of num_sectors."""
+    fov_deg: float = 180.0
+    """Lidar field of view, centred on the heading."""
+    range_max: float = 5.0
+    """Lidar maximum range, metres."""
+    range_noise_std: float = 0.01
+    """Gaussian range noise, metres (clipped to [0, range_max])."""
+    num_sectors: int = 21
+    """Observation sectors, each the minimum of its beams (§3.1)."""
+    goal_tolerance: float = 0.3
+    """eta_D: the goal is reached below this distance, metres."""
+    start_clearance: float = 0.45
+    """Free space around a sampled start, metres."""
+    goal_clearance: float = 0.35
+    """Free space around a sampled goal, metres."""
+    goal_min_distance: float = 1.0
+    """Sampled goals are at least this far from the start, metres."""
+    distance_scale: float = 10.0
+    """Goal distance is divided by this (and clipped to 1) in the observation."""
+    slam_enabled: bool = True
+    """Update the SLAM grids every step (needed by the slam and dense rewards)."""
+    odometry_noise: float = 0.0
+    """Std of the relative error on v and w of the pose the SLAM grid is built at (0: known poses)."""
+    slam: SlamConfig = field(default_factory=SlamConfig)
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+
+    def validate(self) -> None:
+        if self.reward not in REWARD_NAMES:
+            raise ValueError(f"unknown reward {self.reward!r}; choose one of {', '.join(REWARD_NAMES)}")
+        if self.reward in ("slam", "dense") and not self.slam_enabled:
+            raise ValueError(f"the {self.reward} reward needs the SLAM grid (slam_enabled = true)")
+        if self.num_beams < self.num_sectors or self.num_beams % self.num_sectors:
+            raise ValueError(f"num_beams ({self.num_beams}) must be a positive multiple of num_sectors ({self.num_sectors})")
+        for name in ("dt", "robot_radius", "v_max", "w_max", "range_max", "goal_tolerance", "distance_scale"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+
+
+def observation_bounds(cfg: EnvConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Low/high of the observation: sectors/range, d/scale in [0, 1], bearing/pi, v/v_max, w/w_max."""
+    low = np.concatenate([np.zeros(cfg.num_sectors), [0.0, -1.0, 0.0, -1.0]]).astype(np.float32)
+    high = np.ones(cfg.num_sectors + 4, dtype=np.float32)
+    return low, high
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def integrate_unicycle(pose: np.ndarray, v: np.ndarray, w: np.ndarray, dt: float) -> np.ndarray:
+    """Exact constant-(v, w) motion over dt for poses (K, 3): arcs, straight lines where w ~ 0."""
+    x, y, th = pose[:, 0], pose[:, 1], pose[:, 2]
+    th_new = th + w * dt
+    straight = np.abs(w) < 1e-9
+    safe_w = np.where(straight, 1.0, w)
+    arc_x = v / safe_w * (np.sin(th_new) - np.sin(th))
+    arc_y = -v / safe_w * (np.cos(th_new) - np.cos(th))
+    x_new = x + np.where(straight, v * dt * np.cos(th), arc_x)
+    y_new = y + np.where(straight, v * dt * np.sin(th), arc_y)
+    return np.stack([x_new, y_new, wrap_angle(th_new)], axis=1)
+
+
+class NavBatch:
+    """K robots on one map. Call `reset(ids, rng)` for some robots, then `step(actions, rng)` for all."""
+
+    def __init__(self, cfg: EnvConfig, num_envs: int, nav_map: NavMap | None = None) -> None:
+        cfg.validate()
+        self.cfg = cfg
+        self.num_envs = num_envs
+        self.map = nav_map if nav_map is not None else load_map(cfg.map)
+        # sampling must be possible at all, checked once here: a clear error, not a hang later
+        if not self.map.clearance_map(cfg.start_clearance).any():
+            raise MapError(f"{self.map.source}: no free space with {cfg.start_clearance} m clearance for a start")
+        half = math.radians(cfg.fov_deg) / 2
+        self.beam_angles = np.linspace(-half, half, cfg.num_beams)  # relative to the heading
+        self.segments = self.map.segments
+        self.circles = self.map.circles
+        k = num_envs
+        self.pose = np.zeros((k, 3))
+        self.slam_pose = np.zeros((k, 3))
+        self.v = np.zeros(k)
+        self.w = np.zeros(k)
+        self.goal = np.zeros((k, 2))
+        self.steps = np.zeros(k, dtype=np.int64)
+        self.distance = np.zeros(k)
+        self.total_distance = np.ones(k)
+        self.path_length = np.zeros(k)
+        self.ranges = np.zeros((k, cfg.num_beams), dtype=np.float32)
+        self.grids = OccupancyGrids(k, self.map.bounds, cfg.slam) if cfg.slam_enabled else None
+        res = cfg.slam.resolution
+        self.cells_per_step = cfg.v_max * cfg.dt * 2 * cfg.range_max / res**2  # G_t normaliser
+        self.reward_terms = REWARD_TERMS[cfg.reward]
+        self._labels = None
+
+    # -- episodes -------------------------------------------------------------------------------
+
+    def reset(
+        self,
+        env_ids: np.ndarray,
+        rng: np.random.Generator,
+        starts: np.ndarray | None = None,
+        goals: np.ndarray | None = None,
+    ) -> None:
+        """Start new episodes for `env_ids`: sampled in free space, or the given starts (N, 3) / goals (N, 2)."""
+        ids = np.asarray(env_ids, dtype=np.int64)
+        if ids.size == 0:
+            return
+        n = ids.size
+        cfg = self.cfg
+        if starts is None:
+            xy = self.map.sample_free(rng, n, cfg.start_clearance)
+            starts = np.column_stack([xy, rng.uniform(-np.pi, np.pi, n)])
+        starts = np.asarray(starts, dtype=np.float64).reshape(n, 3)
+        if goals is None:
+            goals = self._sample_goals(starts[:, :2], rng)
+        goals = np.asarray(goals, dtype=np.float64).reshape(n, 2)
+        self.pose[ids] = starts
+        self.slam_pose[ids] = starts
+        self.goal[ids] = goals
+        self.v[ids] = 0.0
+        self.w[ids] = 0.0
+        self.steps[ids] = 0
+        self.path_length[ids] = 0.0
+        self.distance[ids] = np.hypot(*(goals - starts[:, :2]).T)
+        self.total_distance[ids] = np.maximum(self.distance[ids], 1e-6)
+        self._scan(ids, rng)
+        if self.grids is not None:
+            self.grids.reset(ids)
+            self.grids.update(ids, self.slam_pose[ids], self.beam_angles, self.ranges[ids], self._hit[ids], cfg.range_max)
+
+    def _sample_goals(self, starts_xy: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Goals with clearance, far enough from each start, in the start's connected free space."""
+        cfg = self.cfg
+        if self._labels is None:
+            import cv2
+
+            clear = self.map.clearance_map(cfg.goal_clearance).astype(np.uint8)
+            self._labels = cv2.connectedComponents(clear, connectivity=8)[1]
+        labels = self._labels
+        n = len(starts_xy)
+        goals = np.zeros((n, 2))
+        todo = np.arange(n)
+        start_rows, start_cols = self.map.world_to_cell(starts_xy[:, 0], starts_xy[:, 1])
+        start_label = labels[start_rows, start_cols]
+        for _ in range(100):
+            cand = self.map.sample_free(rng, todo.size, cfg.goal_clearance)
+            r, c = self.map.world_to_cell(cand[:, 0], cand[:, 1])
+            far = np.hypot(*(cand - starts_xy[todo]).T) >= cfg.goal_min_distance
+            same = (labels[r, c] == start_label[todo]) | (start_label[todo] == 0)
+            ok = far & same
+            goals[todo[ok]] = cand[ok]
+            todo = todo[~ok]
+            if todo.size == 0:
+                return goals
+        raise MapError(
+            f"{self.map.source}: cannot place goals {cfg.goal_min_distance} m from the start in reachable free space"
+        )
+
+    # -- stepping -------------------------------------------------------------------------------
+
+    def _scan(self, ids: np.ndarray, rng: np.random.Generator) -> None:
+        cfg = self.cfg
+        pose = self.pose[ids]
+        angles = pose[:, 2:3] + self.beam_angles[None, :]
+        ranges, hit = cast_rays(pose[:, :2], angles, self.segments, self.circles, cfg.range_max)
+        if cfg.range_noise_std > 0:
+            noise = rng.standard_normal(ranges.shape, dtype=np.float32) * np.float32(cfg.range_noise_std)
+            ranges = np.clip(ranges + noise, 0.0, cfg.range_max)
+        self.ranges[ids] = ranges
+        if not hasattr(self, "_hit"):
+            self._hit = np.zeros(self.ranges.shape, dtype=bool)
+        self._hit[ids] = hit
+
+    def step(self, actions: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Apply normalised actions (K, 2) in [-1, 1] to every robot; returns reward (K,) and step data."""
+        cfg = self.cfg
+        all_ids = np.arange(self.num_envs)
+        v = (actions[:, 0].astype(np.float64) + 1.0) * 0.5 * cfg.v_max  # §3.2: v in [0, v_max]
+        w = actions[:, 1].astype(np.float64) * cfg.w_max
+        w_prev = self.w.copy()
+        old_xy = self.pose[:, :2].copy()
+        self.pose = integrate_unicycle(self.pose, v, w, cfg.dt)
+        if cfg.odometry_noise > 0:
+            noise = 1.0 + cfg.odometry_noise * rng.standard_normal((2, self.num_envs))
+            self.slam_pose = integrate_unicycle(self.slam_pose, v * noise[0], w * noise[1], cfg.dt)
+        else:
+            self.slam_pose = self.pose
+        self.v, self.w = v, w
+        self.steps += 1
+        self.path_length += np.hypot(*(self.pose[:, :2] - old_xy).T)
+        prev_distance = self.distance
+        self.distance = np.hypot(*(self.goal - self.pose[:, :2]).T)
+        reached = self.distance < cfg.goal_tolerance
+        clearance = distance_to_obstacles(self.pose[:, :2], self.segments, self.circles)
+        collided = clearance < cfg.robot_radius
+        self._scan(all_ids, rng)
+        if self.grids is not None:
+            gained = self.grids.update(all_ids, self.slam_pose, self.beam_angles, self.ranges, self._hit, cfg.range_max)
+        else:
+            gained = np.zeros(self.num_envs)
+        reward, terms = compute_rewards(
+            cfg.reward,
+            cfg.rewards,
+            RewardInputs(
+                v=v, w=w, w_prev=w_prev, min_laser=self.ranges.min(axis=1).astype(np.float64),
+                distance=self.distance, prev_distance=prev_distance, total_distance=self.total_distance,
+                new_cells=gained / self.cells_per_step, reached=reached, collided=collided,
+            ),
+        )
+        data = {"reached": reached, "collided": collided & ~reached, "collision_contact": collided, **terms}
+        return reward, data
+
+    def observations(self) -> np.ndarray:
+        """(K, OBS_DIM) float32: 21 sector minima / range, d / scale, bearing / pi, v / v_max, w / w_max."""
+        cfg = self.cfg
+        sectors = sector_minima(self.ranges, cfg.num_sectors) / np.float32(cfg.range_max)
+        delta = self.goal - self.pose[:, :2]
+        bearing = wrap_angle(np.arctan2(delta[:, 1], delta[:, 0]) - self.pose[:, 2])
+        tail = np.column_stack([
+            np.minimum(self.distance / cfg.distance_scale, 1.0),
+            bearing / np.pi,
+            self.v / cfg.v_max,
+            self.w / cfg.w_max,
+        ])
+        obs = np.concatenate([sectors, tail.astype(np.float32)], axis=1)
+        assert obs.shape[1] == OBS_DIM or cfg.num_sectors != 21
+        return np.clip(obs, -1.0, 1.0).astype(np.float32, copy=False)
+
+    def known_counts(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.grids is None:
+            zero = np.zeros(self.num_envs, dtype=np.int64)
+            return zero, zero
+        return self.grids.free_count, self.grids.occupied_count
