@@ -1,0 +1,327 @@
+"""SAC, TD3 and DDPG updates (paper §3.4, Table 1), one straight-line `update` per algorithm (STYLE 2).
+
+Names follow CleanRL (`qf1_target`, `next_q_value`, `terminations`) so the three diff cleanly.
+DDPG is TD3 with its tricks off (Stable-Baselines3's `ddpg.py`): one critic, no target-policy
+smoothing, no delay; `algo_config("ddpg")` sets those values and `DDPG` reuses `TD3.update`.
+
+Bootstrapping uses `terminations` only: a truncated transition still bootstraps from its real
+next observation (the replay sample carries no truncation flag on purpose).
+
+Speed levers (measured by `learner/bench_learner.py`): the twin critics are one fused batched
+network (`common.networks.FusedCritic`); Adam is the fused kernel; each network runs once per
+input per step; actor losses backpropagate into the actor's parameters only (`backward(inputs=)`)
+rather than computing critic weight gradients that would be thrown away; optional bf16 autocast
+for matmuls with fp32 master weights and fp32 losses; gradients are freed with set_to_none.
+
+Every random draw of an update (SAC's samples, TD3's smoothing noise) comes from the
+algorithm's own torch.Generator, seeded from `AlgoConfig.seed` and saved in `state_dict`, so a
+resumed run continues bit-for-bit and the global torch RNG is never touched.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from collections.abc import Iterable
+from contextlib import AbstractContextManager
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from common.networks import DeterministicActor, FusedCritic, GaussianActor, build_actor, build_critic
+from common.types import ACT_DIM, OBS_DIM, ReplaySample, WeightsMessage
+from learner.config import AlgoConfig
+
+
+class BadBatchError(ValueError):
+    """A replay batch with NaN/inf values or wrong shapes; the update is refused before any change."""
+
+
+class DivergenceError(RuntimeError):
+    """A loss became NaN or inf: training has diverged (raised before that loss's optimiser step)."""
+
+
+def polyak_update(target: Iterable[torch.Tensor], online: Iterable[torch.Tensor], tau: float) -> None:
+    """target <- target + tau * (online - target), in one foreach kernel."""
+    torch._foreach_lerp_(list(target), list(online), tau)
+
+
+def make_optimizer(params: Iterable[torch.Tensor], lr: float) -> torch.optim.Adam:
+    """Adam with the fused kernel (one kernel for all parameters; supported on CPU and CUDA)."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+def _resolve_device(name: str) -> torch.device:
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("AlgoConfig.device is 'cuda' but torch.cuda.is_available() is False; use device='cpu'")
+    return torch.device(name)
+
+
+def _check_finite(name: str, value: float) -> float:
+    if not math.isfinite(value):
+        raise DivergenceError(f"{name} is {value}: training diverged (check reward scale and learning rates)")
+    return value
+
+
+class Algorithm:
+    """What the learner drives: `update(batch)` repeatedly; `weights_message(v)` to publish the actor.
+
+    Call order: `make_algorithm(cfg)`, optionally `load_state_dict(saved)`, then any mix of
+    `update`, `weights_message`, `greedy_action` and `state_dict`.
+    """
+
+    name: str = ""
+    config: AlgoConfig
+    num_updates: int
+
+    def __init__(self, cfg: AlgoConfig, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM) -> None:
+        if cfg.algo != self.name:
+            raise ValueError(f"{type(self).__name__} needs AlgoConfig(algo={self.name!r}), got {cfg.algo!r}")
+        self.config = cfg
+        self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.device = _resolve_device(cfg.device)
+        self.num_updates = 0
+        with torch.random.fork_rng(devices=[]):  # seeded init that leaves the global RNG as it was
+            torch.manual_seed(cfg.seed)
+            self.actor: GaussianActor | DeterministicActor = build_actor(cfg.algo, obs_dim, act_dim, cfg.hidden)
+            self.qf: FusedCritic = build_critic(cfg.algo, obs_dim, act_dim, cfg.hidden)
+        self.actor.to(self.device)
+        self.qf.to(self.device)
+        self.qf_target = _frozen_copy(self.qf)
+        self.actor_optimizer = make_optimizer(self.actor.parameters(), cfg.actor_lr)
+        self.qf_optimizer = make_optimizer(self.qf.parameters(), cfg.critic_lr)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(cfg.seed + 1)
+
+    # -- the update ---------------------------------------------------------------------------
+
+    def update(self, batch: ReplaySample) -> dict[str, float]:
+        """One gradient step on a numpy batch; returns scalar metrics."""
+        raise NotImplementedError
+
+    def _autocast(self) -> AbstractContextManager[Any]:
+        """bf16 matmuls when configured; a fresh context per phase, since autocast caches weight casts."""
+        return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.config.bf16)
+
+    def _tensors(self, batch: ReplaySample) -> tuple[torch.Tensor, ...]:
+        """The batch as float32 tensors on the device, after shape and NaN/inf checks."""
+        arrays = {name: np.asarray(getattr(batch, name), dtype=np.float32) for name in ReplaySample._fields}
+        size = arrays["rewards"].shape[0] if arrays["rewards"].ndim == 1 else -1
+        expected = {"obs": (size, self.obs_dim), "actions": (size, self.act_dim), "rewards": (size,),
+                    "next_obs": (size, self.obs_dim), "terminations": (size,)}
+        for name, shape in expected.items():
+            if arrays[name].shape != shape or size < 1:
+                raise BadBatchError(f"replay batch field {name} has shape {arrays[name].shape}, expected {shape}")
+            if not np.isfinite(arrays[name]).all():
+                raise BadBatchError(f"replay batch field {name} contains NaN or inf; update refused")
+        return tuple(torch.from_numpy(arrays[name]).to(self.device) for name in ReplaySample._fields)
+
+    def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list[torch.Tensor]) -> None:
+        """Backpropagate `loss` into `params` only and take one optimiser step."""
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward(inputs=params)
+        optimizer.step()
+
+    # -- acting and publishing ------------------------------------------------------------------
+
+    def greedy_action(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic actions (K, act_dim) float32 for observations (K, obs_dim) (or one (obs_dim,))."""
+        obs_array = np.asarray(obs, dtype=np.float32)
+        with torch.inference_mode():
+            actions = self.actor.greedy(torch.from_numpy(obs_array.reshape(-1, self.obs_dim)).to(self.device))
+        return actions.float().cpu().numpy().reshape(*obs_array.shape[:-1], self.act_dim)
+
+    def weights_message(self, version: int) -> WeightsMessage:
+        """The actor network as flat float32 numpy arrays, with the meta that `Policy.from_weights` needs."""
+        state = {name: tensor.detach().float().cpu().numpy().copy() for name, tensor in self.actor.state_dict().items()}
+        meta = {"algo": self.name, "profile": self.config.profile, "hidden": list(self.config.hidden),
+                "obs_dim": self.obs_dim, "act_dim": self.act_dim,
+                "exploration_noise": self.config.exploration_noise, "num_updates": self.num_updates}
+        return WeightsMessage(version=int(version), state=state, meta=meta)
+
+    # -- checkpoints ----------------------------------------------------------------------------
+
+    def _modules(self) -> dict[str, nn.Module]:
+        return {"actor": self.actor, "qf": self.qf, "qf_target": self.qf_target}
+
+    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"actor_optimizer": self.actor_optimizer, "qf_optimizer": self.qf_optimizer}
+
+    def _learning_rates(self) -> dict[str, float]:
+        return {"actor_optimizer": self.config.actor_lr, "qf_optimizer": self.config.critic_lr}  # type: ignore[dict-item]
+
+    def state_dict(self) -> dict[str, Any]:
+        """A deep copy of everything needed to resume bit-for-bit (torch.save-able)."""
+        state: dict[str, Any] = {
+            "algo": self.name, "config": dataclasses.asdict(self.config),
+            "obs_dim": self.obs_dim, "act_dim": self.act_dim, "num_updates": self.num_updates,
+            "rng_state": self.generator.get_state(),
+        }
+        state.update({name: module.state_dict() for name, module in self._modules().items()})
+        state.update({name: optimizer.state_dict() for name, optimizer in self._optimizers().items()})
+        return copy.deepcopy(state)
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore `state_dict()` output; ValueError if it is another algorithm's or has other shapes.
+
+        Learning rates come from this algorithm's config (so a resumed run may change them).
+        """
+        saved_algo = state.get("algo")
+        if saved_algo != self.name:
+            raise ValueError(f"checkpoint holds a {saved_algo!r} learner state, this learner is {self.name!r}")
+        saved_config = state.get("config", {})
+        saved_shape = (tuple(saved_config.get("hidden", ())), state.get("obs_dim"), state.get("act_dim"))
+        own_shape = (tuple(self.config.hidden), self.obs_dim, self.act_dim)  # type: ignore[arg-type]
+        if saved_shape != own_shape:
+            raise ValueError(f"checkpoint networks (hidden, obs_dim, act_dim) = {saved_shape} do not match "
+                             f"this learner's {own_shape}")
+        missing = [key for key in (*self._modules(), *self._optimizers(), "num_updates", "rng_state") if key not in state]
+        if missing:
+            raise ValueError(f"checkpoint lacks {', '.join(missing)}")
+        state = copy.deepcopy(state)
+        for name, module in self._modules().items():
+            module.load_state_dict(state[name])
+        for name, optimizer in self._optimizers().items():
+            optimizer.load_state_dict(state[name])
+            for group in optimizer.param_groups:
+                group["lr"] = self._learning_rates()[name]
+        self.num_updates = int(state["num_updates"])
+        self.generator.set_state(state["rng_state"])
+
+
+def _frozen_copy(module: nn.Module) -> nn.Module:
+    target = copy.deepcopy(module)
+    target.requires_grad_(False)
+    return target
+
+
+class SAC(Algorithm):
+    """Soft Actor-Critic: twin critics, squashed-Gaussian actor, auto-tuned temperature (paper eq. 14-16)."""
+
+    name = "sac"
+    actor: GaussianActor
+
+    def __init__(self, cfg: AlgoConfig, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM) -> None:
+        super().__init__(cfg, obs_dim, act_dim)
+        self.log_alpha = torch.tensor(math.log(cfg.initial_alpha), device=self.device, requires_grad=True)
+        self.alpha_optimizer = make_optimizer([self.log_alpha], cfg.alpha_lr)
+
+    def update(self, batch: ReplaySample) -> dict[str, float]:
+        cfg = self.config
+        obs, actions, rewards, next_obs, terminations = self._tensors(batch)
+        alpha = self.log_alpha.detach().exp()
+
+        # critics: soft Bellman residual (eq. 15) against the min of the twin targets
+        with torch.no_grad(), self._autocast():
+            next_state_actions, next_state_log_pi = self.actor.sample(next_obs, self.generator)
+            qf_next_target = self.qf_target(next_obs, next_state_actions).float()  # (2, B): qf1_target, qf2_target
+            min_qf_next_target = qf_next_target.min(dim=0).values - alpha * next_state_log_pi
+            next_q_value = rewards + (1.0 - terminations) * cfg.gamma * min_qf_next_target
+        with self._autocast():
+            qf_a_values = self.qf(obs, actions).float()  # (2, B): qf1_a_values, qf2_a_values
+        qf_loss = (qf_a_values - next_q_value).pow(2).mean(dim=1).sum()  # qf1_loss + qf2_loss
+        critic_loss = _check_finite("SAC critic loss", qf_loss.item())
+        self._step(self.qf_optimizer, qf_loss, list(self.qf.parameters()))
+        self.num_updates += 1
+
+        # actor: maximise min Q - alpha * log pi (eq. 16), against the just-updated critics
+        with self._autocast():
+            pi, log_pi = self.actor.sample(obs, self.generator)
+            qf_pi = self.qf(obs, pi).float()
+        min_qf_pi = qf_pi.min(dim=0).values
+        actor_loss = (alpha * log_pi - min_qf_pi).mean()
+        actor_loss_value = _check_finite("SAC actor loss", actor_loss.item())
+        self._step(self.actor_optimizer, actor_loss, list(self.actor.parameters()))
+
+        # temperature: alpha falls while the entropy -log pi is above the target, rises below it
+        alpha_loss = (-self.log_alpha.exp() * (log_pi.detach() + cfg.target_entropy)).mean()
+        alpha_loss_value = _check_finite("SAC alpha loss", alpha_loss.item())
+        self._step(self.alpha_optimizer, alpha_loss, [self.log_alpha])
+
+        polyak_update(self.qf_target.parameters(), self.qf.parameters(), cfg.tau)
+        return {"critic_loss": critic_loss, "actor_loss": actor_loss_value, "q_mean": qf_a_values.mean().item(),
+                "alpha": self.log_alpha.exp().item(), "alpha_loss": alpha_loss_value,
+                "entropy": -log_pi.mean().item()}
+
+    def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {**super()._optimizers(), "alpha_optimizer": self.alpha_optimizer}
+
+    def _learning_rates(self) -> dict[str, float]:
+        return {**super()._learning_rates(), "alpha_optimizer": self.config.alpha_lr}
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        state["log_alpha"] = self.log_alpha.detach().clone()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if "log_alpha" not in state and state.get("algo") == self.name:
+            raise ValueError("checkpoint lacks log_alpha")
+        super().load_state_dict(state)
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+
+
+class TD3(Algorithm):
+    """TD3: twin critics, target-policy smoothing (0.2, clip 0.5), actor and targets every 2 critic steps."""
+
+    name = "td3"
+    actor: DeterministicActor
+
+    def __init__(self, cfg: AlgoConfig, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM) -> None:
+        super().__init__(cfg, obs_dim, act_dim)
+        self.actor_target = _frozen_copy(self.actor)
+
+    def update(self, batch: ReplaySample) -> dict[str, float]:
+        cfg = self.config
+        obs, actions, rewards, next_obs, terminations = self._tensors(batch)
+
+        # critics: clipped double-Q target (eq. 12-13) with smoothed target actions
+        with torch.no_grad(), self._autocast():
+            noise = torch.randn(actions.shape, generator=self.generator, device=self.device)
+            clipped_noise = (noise * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
+            next_state_actions = (self.actor_target(next_obs).float() + clipped_noise).clamp(-1.0, 1.0)
+            qf_next_target = self.qf_target(next_obs, next_state_actions).float()  # (n, B): qf1_target, qf2_target
+            min_qf_next_target = qf_next_target.min(dim=0).values
+            next_q_value = rewards + (1.0 - terminations) * cfg.gamma * min_qf_next_target
+        with self._autocast():
+            qf_a_values = self.qf(obs, actions).float()  # (n, B): qf1_a_values, qf2_a_values
+        qf_loss = (qf_a_values - next_q_value).pow(2).mean(dim=1).sum()  # qf1_loss + qf2_loss
+        critic_loss = _check_finite(f"{self.name.upper()} critic loss", qf_loss.item())
+        self._step(self.qf_optimizer, qf_loss, list(self.qf.parameters()))
+        self.num_updates += 1
+        metrics = {"critic_loss": critic_loss, "q_mean": qf_a_values.mean().item()}
+
+        # delayed actor (eq. 11: maximise Q1(s, pi(s))) and target updates
+        if self.num_updates % cfg.policy_delay == 0:
+            with self._autocast():
+                actor_loss = -self.qf(obs, self.actor(obs), first_only=True).float().mean()
+            metrics["actor_loss"] = _check_finite(f"{self.name.upper()} actor loss", actor_loss.item())
+            self._step(self.actor_optimizer, actor_loss, list(self.actor.parameters()))
+            polyak_update(self.actor_target.parameters(), self.actor.parameters(), cfg.tau)
+            polyak_update(self.qf_target.parameters(), self.qf.parameters(), cfg.tau)
+        return metrics
+
+    def _modules(self) -> dict[str, nn.Module]:
+        return {**super()._modules(), "actor_target": self.actor_target}
+
+
+class DDPG(TD3):
+    """DDPG: TD3's update with one critic, no smoothing noise and no delay (set by `algo_config("ddpg")`)."""
+
+    name = "ddpg"
+
+
+ALGORITHMS: dict[str, type[Algorithm]] = {"sac": SAC, "td3": TD3, "ddpg": DDPG}
+
+
+def make_algorithm(cfg: AlgoConfig, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM) -> Algorithm:
+    """The learner algorithm that `cfg.algo` names, initialised from `cfg.seed` on `cfg.device`."""
+    try:
+        cls = ALGORITHMS[cfg.algo]
+    except KeyError:
+        raise ValueError(f"unknown algo {cfg.algo!r}; valid: {', '.join(ALGORITHMS)}") from None
+    return cls(cfg, obs_dim, act_dim)

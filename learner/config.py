@@ -1,0 +1,122 @@
+"""Learner algorithm settings: one typed dataclass, the paper's Table 1 per algorithm (STYLE 1).
+
+Fields whose default depends on the algorithm (learning rates, TD3's smoothing noise and delay)
+or on the profile (network size, batch, buffer, warm-up) default to None and are filled in by
+`__post_init__` from the tables below, so `AlgoConfig(algo="td3")`, `algo_config("td3")` and a
+TOML table `{algo = "td3"}` all give TD3's Table 1 values; any field set explicitly wins.
+
+Profiles:
+- ``paper``: Table 1 exactly: hidden [800, 600], batch 256, buffer 1e6 (the default of
+  `zenav experiment`).
+- ``small``: for quick local runs and tests: hidden (256, 256), batch 128, buffer 100_000,
+  learning_starts 1_000. Learning rates, gamma, tau and TD3/SAC settings stay as in Table 1.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from common.config import ConfigError
+
+ALGOS = ("sac", "td3", "ddpg")
+PROFILES = ("paper", "small")
+DEVICES = ("cpu", "cuda")
+
+# Table 1, per algorithm. DDPG is TD3 with its tricks off: no target smoothing, no delay, one critic.
+_PER_ALGO: dict[str, dict[str, Any]] = {
+    "ddpg": {"actor_lr": 1e-4, "critic_lr": 1e-3, "policy_noise": 0.0, "noise_clip": 0.0, "policy_delay": 1},
+    "td3": {"actor_lr": 1e-4, "critic_lr": 1e-3, "policy_noise": 0.2, "noise_clip": 0.5, "policy_delay": 2},
+    "sac": {"actor_lr": 3e-4, "critic_lr": 3e-4, "policy_noise": 0.0, "noise_clip": 0.0, "policy_delay": 1},
+}
+_PER_PROFILE: dict[str, dict[str, Any]] = {
+    "paper": {"hidden": (800, 600), "batch_size": 256, "buffer_size": 1_000_000, "learning_starts": 5_000},
+    "small": {"hidden": (256, 256), "batch_size": 128, "buffer_size": 100_000, "learning_starts": 1_000},
+}
+
+
+@dataclass
+class AlgoConfig:
+    """Settings of one SAC / TD3 / DDPG learner; build with `algo_config(algo, profile, **overrides)`."""
+
+    algo: str = "sac"
+    """Which algorithm: "sac", "td3" or "ddpg"."""
+    profile: str = "paper"
+    """Size profile: "paper" (Table 1) or "small" (fast local runs); fills the None fields below."""
+    hidden: tuple[int, ...] | None = None  # Table 1
+    """Hidden ReLU layer widths of actor and critics; paper (800, 600)."""
+    actor_lr: float | None = None  # Table 1
+    """Adam learning rate of the actor: DDPG/TD3 1e-4, SAC 3e-4."""
+    critic_lr: float | None = None  # Table 1
+    """Adam learning rate of the critic(s): DDPG/TD3 1e-3, SAC 3e-4."""
+    alpha_lr: float = 3e-4
+    """Adam learning rate of SAC's log-temperature (same as SAC's other rates)."""
+    batch_size: int | None = None  # Table 1
+    """Transitions per gradient step; paper 256."""
+    gamma: float = 0.99  # Table 1
+    """Discount factor."""
+    tau: float = 0.005  # Table 1
+    """Polyak rate of the target networks: target += tau * (online - target)."""
+    buffer_size: int | None = None  # Table 1
+    """Replay capacity in transitions; paper 1e6."""
+    policy_noise: float | None = None  # Table 1
+    """Std of TD3's target-policy smoothing noise; 0.2 for TD3, 0 (off) for DDPG."""
+    noise_clip: float | None = None  # Table 1
+    """Clip range of the smoothing noise; 0.5 for TD3."""
+    policy_delay: int | None = None  # Table 1
+    """Critic steps per actor and target update; 2 for TD3, 1 for DDPG and SAC."""
+    target_entropy: float = -3.0  # Table 1
+    """SAC's target policy entropy for the auto-tuned temperature."""
+    initial_alpha: float = 1.0
+    """SAC's temperature before tuning (SB3's and CleanRL's starting value)."""
+    exploration_noise: float = 0.1
+    """Std of the Gaussian noise TD3/DDPG actors add to their actions while exploring."""
+    learning_starts: int | None = None
+    """Warm-up transitions collected with uniform random actions before the first update."""
+    bf16: bool = False
+    """Run matmuls under bf16 autocast (fp32 master weights, fp32 losses); ~2-4x faster on AMX CPUs."""
+    device: str = "cpu"
+    """Torch device of the learner: "cpu" or "cuda" (an error if CUDA is not available)."""
+    seed: int = 0
+    """Seed of network initialisation and of the update noise (same seed -> same weights)."""
+    threads: int = 0
+    """torch.set_num_threads for the learner process (0: leave torch's default); applied by the process, not here."""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ConfigError(f"unknown algo {self.algo!r}; valid: {', '.join(ALGOS)}")
+        if self.profile not in PROFILES:
+            raise ConfigError(f"unknown profile {self.profile!r}; valid: {', '.join(PROFILES)}")
+        if self.device not in DEVICES:
+            raise ConfigError(f"unknown device {self.device!r}; valid: {', '.join(DEVICES)}")
+        for name, value in {**_PER_ALGO[self.algo], **_PER_PROFILE[self.profile]}.items():
+            if getattr(self, name) is None:
+                setattr(self, name, value)
+        self.hidden = tuple(int(width) for width in self.hidden)  # type: ignore[union-attr]
+        if not self.hidden or min(self.hidden) < 1:
+            raise ConfigError(f"hidden must be one or more positive widths, got {self.hidden}")
+        for name in ("actor_lr", "critic_lr", "alpha_lr", "batch_size", "buffer_size", "policy_delay"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
+        if not (0.0 < self.tau <= 1.0 and 0.0 <= self.gamma <= 1.0):
+            raise ConfigError(f"need 0 < tau <= 1 and 0 <= gamma <= 1, got tau={self.tau}, gamma={self.gamma}")
+        if min(self.policy_noise, self.noise_clip, self.exploration_noise, self.learning_starts, self.threads) < 0:  # type: ignore[type-var]
+            raise ConfigError("policy_noise, noise_clip, exploration_noise, learning_starts, threads must be >= 0")
+
+    @property
+    def n_critics(self) -> int:
+        """Twin critics for SAC and TD3, one for DDPG."""
+        return 1 if self.algo == "ddpg" else 2
+
+
+def algo_config(algo: str, profile: str = "paper", **overrides: Any) -> AlgoConfig:
+    """The Table 1 settings of `algo` ("sac" | "td3" | "ddpg") at `profile` ("paper" | "small"), with overrides.
+
+    Unknown override names raise ConfigError (a ValueError) naming the valid ones.
+    """
+    known = {f.name for f in dataclasses.fields(AlgoConfig)} - {"algo", "profile"}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ConfigError(f"unknown AlgoConfig setting(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+    return AlgoConfig(algo=algo, profile=profile, **overrides)
