@@ -103,10 +103,10 @@ class OccupancyGrids:
 
         hx = poses[:, 0:1] + cos * ranges
         hy = poses[:, 1:2] + sin * ranges
-        hcol = ((hx - self.origin[0]) * inv).astype(np.int64)
-        hrow = ((hy - self.origin[1]) * inv).astype(np.int64)
-        ok = hit & (hcol >= 0) & (hcol < self.width) & (hrow >= 0) & (hrow < self.height)
-        hits = (hrow * self.width + hcol + base[:, None])[ok]
+        # a hit on the outer wall lies on the grid's edge: clamp it into the border cell
+        hcol = np.clip(((hx - self.origin[0]) * inv).astype(np.int64), 0, self.width - 1)
+        hrow = np.clip(((hy - self.origin[1]) * inv).astype(np.int64), 0, self.height - 1)
+        hits = (hrow * self.width + hcol + base[:, None])[hit]
         self._apply(hits, cfg.log_odds_occupied)
         return self.known_count[env_ids] - before
 
