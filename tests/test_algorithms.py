@@ -1,0 +1,251 @@
+"""Unit tests of the SAC / TD3 / DDPG updates (small profile, one thread), parametrised per algorithm."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import torch
+
+from common.types import ACT_DIM, OBS_DIM, ReplaySample
+from learner.algorithms import SAC, TD3, BadBatchError, DivergenceError, make_algorithm
+from learner.config import AlgoConfig, algo_config
+
+ALGOS = ["sac", "td3", "ddpg"]
+BATCH = 64
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def make_batch(seed: int = 0, size: int = BATCH) -> ReplaySample:
+    rng = np.random.default_rng(seed)
+    return ReplaySample(
+        obs=rng.uniform(-1, 1, (size, OBS_DIM)).astype(np.float32),
+        actions=rng.uniform(-1, 1, (size, ACT_DIM)).astype(np.float32),
+        rewards=rng.normal(0, 1, size).astype(np.float32),
+        next_obs=rng.uniform(-1, 1, (size, OBS_DIM)).astype(np.float32),
+        terminations=(rng.random(size) < 0.2).astype(np.float32),
+    )
+
+
+def small(algo: str, **overrides) -> AlgoConfig:
+    return algo_config(algo, "small", **{"hidden": (64, 64), "batch_size": BATCH, **overrides})
+
+
+def params(module: torch.nn.Module) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in module.parameters()]
+
+
+def same(a: list[torch.Tensor], b: list[torch.Tensor]) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+# -- config ------------------------------------------------------------------------------------
+
+
+def test_table1_values():
+    sac, td3, ddpg = algo_config("sac"), algo_config("td3"), algo_config("ddpg")
+    assert (sac.actor_lr, sac.critic_lr, sac.target_entropy) == (3e-4, 3e-4, -3.0)
+    assert (td3.actor_lr, td3.critic_lr) == (1e-4, 1e-3) == (ddpg.actor_lr, ddpg.critic_lr)
+    assert (td3.policy_noise, td3.noise_clip, td3.policy_delay) == (0.2, 0.5, 2)
+    assert (ddpg.policy_noise, ddpg.policy_delay, ddpg.n_critics, td3.n_critics) == (0.0, 1, 1, 2)
+    for cfg in (sac, td3, ddpg):
+        assert (cfg.hidden, cfg.batch_size, cfg.gamma, cfg.tau, cfg.buffer_size) == ((800, 600), 256, 0.99, 0.005, 10**6)
+    assert AlgoConfig(algo="td3").critic_lr == 1e-3  # direct construction (TOML) gets the same table
+    assert algo_config("sac", "small").hidden == (256, 256)
+    assert algo_config("td3", critic_lr=5e-4).critic_lr == 5e-4
+
+
+@pytest.mark.parametrize("kwargs", [{"algo": "ppo"}, {"algo": "sac", "profile": "huge"}, {"algo": "sac", "device": "tpu"},
+                                    {"algo": "sac", "learning_rate": 1.0}, {"algo": "sac", "tau": 0.0}])
+def test_bad_config_names(kwargs):
+    with pytest.raises(ValueError, match="valid|known|tau"):
+        algo_config(**kwargs)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error when CUDA is absent")
+def test_cuda_unavailable_is_a_clear_error():
+    with pytest.raises(ValueError, match="cuda"):
+        make_algorithm(small("sac", device="cuda"))
+
+
+# -- learning ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("bf16", [False, True], ids=["fp32", "bf16"])
+@pytest.mark.parametrize("algo", ALGOS)
+def test_critic_loss_decreases_on_a_fixed_batch(algo, bf16):
+    # a small SAC temperature keeps the sampled entropy bonus from dominating the target's noise
+    algorithm = make_algorithm(small(algo, bf16=bf16, critic_lr=1e-3, initial_alpha=0.01))
+    batch = make_batch()
+    losses = [algorithm.update(batch)["critic_loss"] for _ in range(40)]
+    assert np.mean(losses[-5:]) < 0.5 * losses[0], losses
+    assert algorithm.num_updates == 40
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_metrics(algo):
+    algorithm = make_algorithm(small(algo))
+    metrics = {}
+    for _ in range(2):
+        metrics = algorithm.update(make_batch())
+    expected = {"critic_loss", "actor_loss", "q_mean"} | ({"alpha", "alpha_loss", "entropy"} if algo == "sac" else set())
+    assert set(metrics) == expected
+    assert all(isinstance(value, float) and np.isfinite(value) for value in metrics.values())
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_target_networks_move_by_exactly_tau(algo):
+    algorithm = make_algorithm(small(algo, tau=0.01))
+    batch = make_batch()
+    if algo == "td3":
+        algorithm.update(batch)  # the first TD3 step leaves the targets alone
+    target_before = params(algorithm.qf_target)
+    algorithm.update(batch)
+    expected = [(1 - 0.01) * old + 0.01 * new for old, new in zip(target_before, params(algorithm.qf))]
+    for got, want, old in zip(params(algorithm.qf_target), expected, target_before):
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-6)
+        assert not torch.equal(got, old)
+    if algo != "sac":
+        online = params(algorithm.actor)
+        assert all(not torch.equal(t, o) for t, o in zip(params(algorithm.actor_target), online))
+
+
+def test_td3_actor_and_targets_update_every_second_critic_step():
+    algorithm = make_algorithm(small("td3"))
+    batch = make_batch()
+    for step in range(1, 5):
+        actor, actor_target, qf_target, qf = (params(m) for m in (algorithm.actor, algorithm.actor_target,
+                                                                 algorithm.qf_target, algorithm.qf))
+        metrics = algorithm.update(batch)
+        delayed = step % 2 == 0
+        assert ("actor_loss" in metrics) == delayed
+        assert same(actor, params(algorithm.actor)) != delayed
+        assert same(actor_target, params(algorithm.actor_target)) != delayed
+        assert same(qf_target, params(algorithm.qf_target)) != delayed
+        assert not same(qf, params(algorithm.qf))  # the critics learn every step
+
+
+def test_ddpg_has_one_critic_and_updates_its_actor_every_step():
+    algorithm = make_algorithm(small("ddpg"))
+    assert algorithm.qf.n_critics == 1 and make_algorithm(small("td3")).qf.n_critics == 2
+    assert all("actor_loss" in algorithm.update(make_batch()) for _ in range(2))
+
+
+@pytest.mark.parametrize("target_entropy, falls", [(-3.0, True), (5.0, False)])
+def test_sac_alpha_moves_toward_the_target_entropy(target_entropy, falls):
+    algorithm = make_algorithm(small("sac", target_entropy=target_entropy))
+    assert isinstance(algorithm, SAC)
+    alphas, entropies = [], []
+    for _ in range(5):
+        metrics = algorithm.update(make_batch())
+        alphas.append(metrics["alpha"])
+        entropies.append(metrics["entropy"])
+    assert all(e > target_entropy for e in entropies) == falls  # the initial policy is broad, not 5 nats broad
+    assert (alphas[-1] < 1.0) == falls and all(np.diff(alphas) < 0) == falls
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_terminations_stop_bootstrapping(algo):
+    """Where every transition terminated, next_obs cannot change the critic update; where none did, it must."""
+    base = make_batch()
+    other_next = base._replace(next_obs=make_batch(seed=9).next_obs)
+    for terminal, should_match in ((1.0, True), (0.0, False)):
+        results = []
+        for batch in (base, other_next):
+            algorithm = make_algorithm(small(algo))
+            algorithm.update(batch._replace(terminations=np.full(BATCH, terminal, np.float32)))
+            results.append(params(algorithm.qf))
+        assert same(*results) == should_match
+
+
+# -- determinism and checkpoints ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_same_seed_same_weights(algo):
+    def train(seed):
+        algorithm = make_algorithm(small(algo, seed=seed))
+        for step in range(4):
+            algorithm.update(make_batch(step))
+        return params(algorithm.actor) + params(algorithm.qf)
+
+    assert same(train(3), train(3))
+    assert not same(train(3), train(4))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_state_dict_round_trip(algo):
+    cfg = small(algo)
+    original = make_algorithm(cfg)
+    for step in range(3):
+        original.update(make_batch(step))
+    buffer = io.BytesIO()
+    torch.save(original.state_dict(), buffer)
+    buffer.seek(0)
+    restored = make_algorithm(small(algo, seed=cfg.seed + 7))  # different init: everything must come from the state
+    restored.load_state_dict(torch.load(buffer, weights_only=False))
+    assert restored.num_updates == 3
+    obs = make_batch(5).obs
+    np.testing.assert_array_equal(original.greedy_action(obs), restored.greedy_action(obs))
+    batch = make_batch(6)
+    assert original.update(batch) == restored.update(batch)  # same noise draws, same optimiser moments
+    assert same(params(original.actor) + params(original.qf_target), params(restored.actor) + params(restored.qf_target))
+
+
+def test_loading_another_algorithms_state_is_refused():
+    td3 = make_algorithm(small("td3"))
+    assert isinstance(td3, TD3)
+    with pytest.raises(ValueError, match="td3"):
+        make_algorithm(small("sac")).load_state_dict(td3.state_dict())
+    with pytest.raises(ValueError, match="hidden"):
+        make_algorithm(small("td3", hidden=(32, 32))).load_state_dict(td3.state_dict())
+    with pytest.raises(ValueError, match="match"):
+        make_algorithm(small("td3"), obs_dim=OBS_DIM + 1).load_state_dict(td3.state_dict())
+
+
+# -- bad input -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("field, value", [("obs", np.nan), ("rewards", np.inf), ("next_obs", -np.inf), ("actions", np.nan)])
+@pytest.mark.parametrize("algo", ALGOS)
+def test_non_finite_batch_is_refused_untouched(algo, field, value):
+    algorithm = make_algorithm(small(algo))
+    batch = make_batch()
+    getattr(batch, field)[3] = value
+    before = params(algorithm.actor) + params(algorithm.qf) + params(algorithm.qf_target)
+    with pytest.raises(BadBatchError, match=field):
+        algorithm.update(batch)
+    assert same(before, params(algorithm.actor) + params(algorithm.qf) + params(algorithm.qf_target))
+    assert algorithm.num_updates == 0
+
+
+def test_badly_shaped_batch_is_refused():
+    batch = make_batch()
+    with pytest.raises(BadBatchError, match="shape"):
+        make_algorithm(small("sac")).update(batch._replace(obs=batch.obs[:, :10]))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_divergence_is_reported(algo):
+    algorithm = make_algorithm(small(algo))
+    batch = make_batch()
+    batch.rewards[:] = 3e38  # finite, but its squared error overflows float32
+    with pytest.raises(DivergenceError, match="critic loss"):
+        algorithm.update(batch)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_greedy_action_shapes(algo):
+    algorithm = make_algorithm(small(algo))
+    actions = algorithm.greedy_action(make_batch().obs)
+    assert actions.shape == (BATCH, ACT_DIM) and actions.dtype == np.float32
+    assert np.all(np.abs(actions) <= 1.0)
+    assert algorithm.greedy_action(make_batch().obs[0]).shape == (ACT_DIM,)

@@ -1,0 +1,172 @@
+"""Unit tests of the shared networks and the actor-side Policy, parametrised per algorithm."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch.distributions import Normal
+
+from common.networks import DeterministicActor, FusedCritic, GaussianActor, build_actor, build_critic
+from common.policy import Policy, uniform_actions
+from common.types import ACT_DIM, OBS_DIM, ReplaySample
+from learner.algorithms import make_algorithm
+from learner.config import algo_config
+
+ALGOS = ["sac", "td3", "ddpg"]
+HIDDEN = (32, 24)
+K = 64
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def observations(seed: int = 0, count: int = K) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(-1, 1, (count, OBS_DIM)).astype(np.float32)
+
+
+def make_batch(seed: int, size: int = 64) -> ReplaySample:
+    rng = np.random.default_rng(seed)
+    return ReplaySample(observations(seed, size), rng.uniform(-1, 1, (size, ACT_DIM)).astype(np.float32),
+                        rng.normal(0, 1, size).astype(np.float32), observations(seed + 100, size),
+                        (rng.random(size) < 0.2).astype(np.float32))
+
+
+def trained(algo: str, updates: int = 2):
+    algorithm = make_algorithm(algo_config(algo, "small", hidden=HIDDEN, batch_size=64))
+    for step in range(updates):
+        algorithm.update(make_batch(step))
+    return algorithm
+
+
+# -- networks ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n_critics", [1, 2, 3])
+def test_fused_critic_equals_separate_critics(n_critics):
+    critic = FusedCritic(OBS_DIM, ACT_DIM, HIDDEN, n_critics)
+    obs, actions = torch.randn(10, OBS_DIM), torch.rand(10, ACT_DIM) * 2 - 1
+    fused = critic(obs, actions)
+    assert fused.shape == (n_critics, 10)
+    x = torch.cat([obs, actions], -1)
+    for i in range(n_critics):
+        h = x
+        for layer, (weight, bias) in enumerate(zip(critic.weights, critic.biases)):
+            h = h @ weight[i] + bias[i, 0]
+            h = torch.relu(h) if layer < len(HIDDEN) else h
+        torch.testing.assert_close(fused[i], h.squeeze(-1))
+    torch.testing.assert_close(critic(obs, actions, first_only=True), fused[:1])
+    assert not torch.equal(critic.weights[0][0], critic.weights[0][-1]) or n_critics == 1  # independent inits
+
+
+def test_fused_critic_gradients_stay_per_critic():
+    critic = FusedCritic(OBS_DIM, ACT_DIM, HIDDEN, 2)
+    critic(torch.randn(8, OBS_DIM), torch.randn(8, ACT_DIM))[0].sum().backward()
+    assert critic.weights[1].grad[0].abs().sum() > 0 and torch.all(critic.weights[1].grad[1] == 0)
+
+
+def test_gaussian_log_prob_matches_torch_distributions():
+    torch.manual_seed(0)
+    actor = GaussianActor(OBS_DIM, ACT_DIM, HIDDEN)
+    obs = torch.randn(50, OBS_DIM)
+    actions, log_prob = actor.sample(obs, torch.Generator().manual_seed(1))
+    mean, log_std = actor(obs)
+    pre_tanh = torch.atanh(actions.clamp(-1 + 1e-6, 1 - 1e-6))
+    expected = Normal(mean, log_std.exp()).log_prob(pre_tanh).sum(-1) - torch.log1p(-actions.pow(2) + 1e-12).sum(-1)
+    torch.testing.assert_close(log_prob, expected, atol=1e-3, rtol=1e-4)
+    assert torch.all(actions.abs() < 1)
+    assert torch.all((log_std >= -5.0) & (log_std <= 2.0))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_builders(algo):
+    actor = build_actor(algo, OBS_DIM, ACT_DIM, HIDDEN)
+    assert isinstance(actor, GaussianActor if algo == "sac" else DeterministicActor)
+    assert build_critic(algo, OBS_DIM, ACT_DIM, HIDDEN).n_critics == (1 if algo == "ddpg" else 2)
+    out = actor.greedy(torch.randn(4, OBS_DIM))
+    assert out.shape == (4, ACT_DIM) and torch.all(out.abs() <= 1)
+    with pytest.raises(ValueError, match="valid"):
+        build_actor("ppo", OBS_DIM, ACT_DIM, HIDDEN)
+
+
+# -- policy ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_policy_matches_the_learner_greedy_actions(algo):
+    algorithm = trained(algo)
+    msg = algorithm.weights_message(3)
+    assert msg.version == 3 and msg.meta["algo"] == algo
+    assert all(isinstance(a, np.ndarray) and a.dtype == np.float32 for a in msg.state.values())
+    policy = Policy.from_weights(msg)
+    assert policy.version == 3
+    obs = observations()
+    np.testing.assert_allclose(policy.act(obs, "greedy", np.random.default_rng(0)), algorithm.greedy_action(obs),
+                               rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_policy_load_swaps_in_newer_weights(algo):
+    algorithm = trained(algo, updates=1)
+    policy = Policy.from_weights(algorithm.weights_message(1))
+    obs = observations()
+    before = policy.act(obs, "greedy", np.random.default_rng(0))
+    for step in range(3):
+        algorithm.update(make_batch(step))
+    policy.load(algorithm.weights_message(2))
+    after = policy.act(obs, "greedy", np.random.default_rng(0))
+    assert policy.version == 2 and not np.array_equal(before, after)
+    np.testing.assert_allclose(after, algorithm.greedy_action(obs), rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_policy_explore_and_greedy(algo):
+    policy = Policy.from_weights(trained(algo).weights_message(0))
+    obs = observations()
+    greedy = policy.act(obs, "greedy", np.random.default_rng(0))
+    explore = policy.act(obs, "explore", np.random.default_rng(0))
+    for actions in (greedy, explore):
+        assert actions.shape == (K, ACT_DIM) and actions.dtype == np.float32
+        assert np.all(np.abs(actions) <= 1.0)
+    assert not np.allclose(greedy, explore)
+    np.testing.assert_array_equal(greedy, policy.act(obs, "greedy", np.random.default_rng(5)))  # no randomness
+    np.testing.assert_array_equal(explore, policy.act(obs, "explore", np.random.default_rng(0)))  # seeded stream
+    if algo != "sac":  # Gaussian noise of std exploration_noise around the greedy action
+        spread = np.std(policy.act(np.repeat(obs[:1], 4000, 0), "explore", np.random.default_rng(1)), axis=0)
+        assert np.all(np.abs(spread - 0.1) < 0.02) or np.any(np.abs(greedy[0]) > 0.8)
+    with pytest.raises(ValueError, match="mode"):
+        policy.act(obs, "random", np.random.default_rng(0))
+
+
+def test_policy_rebuilds_for_another_architecture_and_leaves_threads_alone():
+    torch.set_num_threads(1)
+    policy = Policy.from_weights(trained("td3").weights_message(1))
+    sac = trained("sac")
+    policy.load(sac.weights_message(2))
+    obs = observations(1)
+    assert policy.algo == "sac"
+    np.testing.assert_allclose(policy.act(obs, "greedy", np.random.default_rng(0)), sac.greedy_action(obs), atol=1e-6)
+    assert torch.get_num_threads() == 1
+
+
+def test_policy_rejects_bad_weights():
+    msg = trained("td3").weights_message(1)
+    with pytest.raises(ValueError, match="meta"):
+        Policy.from_weights(msg._replace(meta={"algo": "td3"}))
+    state = dict(msg.state)
+    state.pop(next(iter(state)))
+    with pytest.raises(ValueError, match="fit"):
+        Policy.from_weights(msg._replace(state=state))
+
+
+def test_uniform_warm_up_actions():
+    policy = Policy.from_weights(trained("sac").weights_message(0))
+    actions = policy.uniform(K, np.random.default_rng(0))
+    assert actions.shape == (K, ACT_DIM) and actions.dtype == np.float32
+    assert np.all(np.abs(actions) <= 1.0) and actions.min() < -0.9 and actions.max() > 0.9
+    np.testing.assert_array_equal(actions, uniform_actions(K, ACT_DIM, np.random.default_rng(0)))
