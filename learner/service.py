@@ -1,0 +1,506 @@
+"""The learner component: ingest -> replay -> rate-limited updates -> weights, credits, metrics, checkpoints.
+
+Transport-agnostic (STYLE 3): the stream of incoming batches, the weight and credit publishers
+and the metrics logger come in through the constructor; the learner never opens a session, and
+it does not close what it was given (the wiring that made them closes them).
+
+Call order::
+
+    learner = Learner(algo_cfg, service_cfg, algorithm, replay, stream, weights, credits, logger, run_dir)
+    learner.resume()          # optional: continue from run_dir/latest.pt if there is one
+    learner.run(stop_event)   # or learner.step() repeatedly (tests, a single-threaded loop)
+    learner.status()          # any time, from any thread: JSON-able counters
+
+Accounting: every transition received is either inserted into replay or dropped (non-finite row
+or malformed batch), per sender: `received == inserted + dropped`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from common.types import CreditPublisher, EpisodeSummary, TransitionBatch, TransitionStream, WeightPublisher
+from learner.algorithms import BadBatchError, DivergenceError
+from learner.checkpoint import LATEST, CheckpointError, load_checkpoint, restore, save_checkpoint
+from learner.metrics_log import MetricsLogger
+from learner.ratelimit import SampleToInsertRatio
+from learner.replay import ReplayBuffer
+
+log = logging.getLogger(__name__)
+
+OUTCOMES = ("success", "collision", "timeout")
+
+
+@dataclass
+class LearnerServiceConfig:
+    """How the learner paces, publishes, logs, checkpoints and stops (the algorithm's own settings are AlgoConfig)."""
+
+    samples_per_insert: float | None = None
+    """Replay samples drawn per inserted transition (Reverb's unit); None: one batch per transition, i.e. one update per env step."""
+    samples_per_insert_tolerance: float = 1000.0
+    """How far, in transitions, the data may run ahead of or behind that ratio before actors wait or updates wait."""
+    min_replay_size: int | None = None
+    """Transitions in replay before the first update; None: the algorithm's learning_starts (at least one batch)."""
+    max_updates_per_step: int = 32
+    """Upper bound on gradient updates in one `step()`, so ingest, weights and status stay responsive."""
+    max_items_per_step: int = 256
+    """Upper bound on stream items drained in one `step()`."""
+    weights_every: int = 50
+    """Publish actor weights every this many updates (version 0 goes out at start)."""
+    checkpoint_every_s: float = 600.0
+    """Write run_dir/latest.pt at least this often, in seconds (0: only by updates and at the end)."""
+    checkpoint_every_updates: int = 0
+    """Also write it every this many updates (0: off)."""
+    log_every: int = 500
+    """Log metrics every this many updates."""
+    log_every_s: float = 30.0
+    """... and at least this often in seconds, so the warm-up and a throttled learner still show up."""
+    episode_window: int = 100
+    """Recent episodes the success / collision / timeout rates and mean return are taken over."""
+    save_replay: bool = False
+    """Put the replay buffer's filled rows in checkpoints (~216 MB at 1e6 transitions), for an exact resume."""
+    max_updates: int | None = None
+    """Stop after this many updates in total (a resumed run counts its earlier ones)."""
+    max_env_steps: int | None = None
+    """Stop after this many transitions received in total."""
+    max_seconds: float | None = None
+    """Stop after this many wall-clock seconds of this `run()` call."""
+    idle_wait_s: float = 0.005
+    """How long `run()` waits when a step found nothing to ingest and no update to do (no busy spin)."""
+    credit_floor: int = 1
+    """Smallest credit share an actor gets while there is any allowance (no actor starves on rounding)."""
+
+    def __post_init__(self) -> None:
+        for name in ("max_updates_per_step", "max_items_per_step", "weights_every", "log_every", "episode_window"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.samples_per_insert is not None and not self.samples_per_insert > 0:
+            raise ValueError(f"samples_per_insert must be positive, got {self.samples_per_insert}")
+        if not self.samples_per_insert_tolerance > 0:
+            raise ValueError(f"samples_per_insert_tolerance must be positive, got {self.samples_per_insert_tolerance}")
+
+
+@dataclass
+class SenderStats:
+    """What one actor sent us."""
+
+    received: int = 0
+    """Transitions received (inserted + dropped)."""
+    inserted: int = 0
+    dropped: int = 0
+    """Non-finite rows and rows of malformed batches."""
+    batches: int = 0
+    rejected_batches: int = 0
+    episodes: int = 0
+    last_version: int = -1
+    """Policy version of its newest batch; -1 before the first."""
+
+
+class Learner:
+    """One learner: see the module docstring for the call order."""
+
+    def __init__(
+        self,
+        algo_cfg: Any,
+        service_cfg: LearnerServiceConfig,
+        algorithm: Any,
+        replay: ReplayBuffer,
+        stream: TransitionStream,
+        weights: WeightPublisher,
+        credits: CreditPublisher | None,
+        logger: MetricsLogger | None,
+        run_dir: str | Path,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.algo_cfg = algo_cfg
+        self.cfg = service_cfg
+        self.algorithm = algorithm
+        self.replay = replay
+        self.stream = stream
+        self.weights = weights
+        self.credit_publisher = credits
+        self.logger = logger
+        self.run_dir = Path(run_dir)
+        self.clock = clock
+
+        self.batch_size = int(algo_cfg.batch_size)
+        self.samples_per_insert = float(service_cfg.samples_per_insert or self.batch_size)
+        if service_cfg.min_replay_size is not None:
+            self.min_replay_size = int(service_cfg.min_replay_size)
+        else:
+            self.min_replay_size = max(int(getattr(algo_cfg, "learning_starts", 0) or 0), self.batch_size)
+        if self.min_replay_size > replay.capacity:
+            raise ValueError(
+                f"min_replay_size {self.min_replay_size} is larger than the replay capacity {replay.capacity}: "
+                "the learner would never start"
+            )
+        self.limiter = self._new_limiter()
+
+        self.version = 0
+        """Policy version of the last weights published."""
+        self.updates = 0
+        self.env_steps = 0
+        """Transitions received, inserted or not."""
+        self.steps = 0
+        self.rejected_batches = 0
+        """Batches that could not be inserted at all (wrong shapes)."""
+        self.bad_batches = 0
+        """Replay samples the algorithm refused (BadBatchError)."""
+        self.senders: dict[str, SenderStats] = {}
+        self.episodes: deque[EpisodeSummary] = deque(maxlen=service_cfg.episode_window)
+        self.episodes_total = 0
+        self.outcome_totals: dict[str, int] = {}
+        self.stop_reason: str | None = None
+        self.last_checkpoint: Path | None = None
+
+        self._lock = threading.Lock()
+        self._started = False
+        self._run_start = clock()
+        self._last_checkpoint_t = clock()
+        self._last_log_t = clock()
+        self._last_log_updates = 0
+        self._rate_marks: deque[tuple[float, int, int]] = deque(maxlen=11)  # (time, updates, env_steps), ~1 s apart
+        self._train_sums: dict[str, float] = {}
+        self._train_count = 0
+        self._lag_sum = 0.0
+        self._lag_rows = 0
+        self._last_credits: dict[str, int] = {}
+        self._last_credits_t = -math.inf
+
+    def _new_limiter(self) -> SampleToInsertRatio:
+        error_buffer = max(
+            self.cfg.samples_per_insert_tolerance * self.samples_per_insert,
+            2 * max(self.batch_size, self.samples_per_insert),  # the narrowest window that cannot deadlock
+        )
+        return SampleToInsertRatio(
+            self.samples_per_insert,
+            self.min_replay_size,
+            error_buffer,
+            batch_size=self.batch_size,
+            credit_floor=self.cfg.credit_floor,
+        )
+
+    # ---- one iteration -------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Publish the current weights (version 0 on a fresh run) so actors can begin; idempotent."""
+        if self._started:
+            return
+        self._started = True
+        now = self.clock()
+        self._run_start = self._last_checkpoint_t = self._last_log_t = now
+        self._rate_marks.append((now, self.updates, self.env_steps))
+        self.publish_weights(self.version)
+
+    def step(self) -> int:
+        """Drain, update as the ratio allows, publish, log, checkpoint; returns the work done (items + updates).
+
+        Raises DivergenceError (the algorithm's) when a loss goes non-finite; latest.pt is left as it was.
+        """
+        self.start()
+        items = self.stream.drain(self.cfg.max_items_per_step)
+        with self._lock:
+            for sender, policy_version, payload in items:
+                self._ingest(sender, int(policy_version), payload)
+        updates = self._train()
+        self.steps += 1
+        self._publish_credits()
+        now = self.clock()
+        if not self._rate_marks or now - self._rate_marks[-1][0] >= 1.0:
+            self._rate_marks.append((now, self.updates, self.env_steps))
+        if self.logger is not None and (
+            self.updates - self._last_log_updates >= self.cfg.log_every or now - self._last_log_t >= self.cfg.log_every_s
+        ):
+            self.log_metrics()
+        if self.cfg.checkpoint_every_s > 0 and now - self._last_checkpoint_t >= self.cfg.checkpoint_every_s:
+            self.checkpoint()
+        return len(items) + updates
+
+    def _ingest(self, sender: str, policy_version: int, payload: Any) -> None:
+        stats = self.senders.setdefault(sender, SenderStats())
+        if isinstance(payload, TransitionBatch):
+            rows = len(payload)
+            stats.received += rows
+            stats.batches += 1
+            self.env_steps += rows
+            try:
+                accepted = self.replay.add(payload)
+            except ValueError as err:  # wrong shapes: the whole batch is dropped, never half-inserted
+                accepted = 0
+                stats.rejected_batches += 1
+                self.rejected_batches += 1
+                log.warning("dropped a malformed batch of %d rows from %s: %s", rows, sender, err)
+            stats.inserted += accepted
+            stats.dropped += rows - accepted
+            stats.last_version = max(stats.last_version, policy_version)
+            self.limiter.record_insert(accepted)
+            self._lag_sum += (self.version - policy_version) * rows
+            self._lag_rows += rows
+        elif isinstance(payload, list):
+            for episode in payload:
+                if not isinstance(episode, EpisodeSummary):
+                    log.warning("ignored a non-episode item from %s: %r", sender, type(episode).__name__)
+                    continue
+                stats.episodes += 1
+                self.episodes.append(episode)
+                self.episodes_total += 1
+                self.outcome_totals[episode.outcome] = self.outcome_totals.get(episode.outcome, 0) + 1
+        else:
+            stats.rejected_batches += 1
+            self.rejected_batches += 1
+            log.warning("ignored an item of type %s from %s", type(payload).__name__, sender)
+
+    def _train(self) -> int:
+        done = 0
+        while done < self.cfg.max_updates_per_step and self.limiter.can_update():
+            if self.cfg.max_updates is not None and self.updates >= self.cfg.max_updates:
+                break
+            sample = self.replay.sample(self.batch_size)
+            self.limiter.record_update()  # the samples were drawn, whatever the update makes of them
+            done += 1
+            try:
+                metrics = self.algorithm.update(sample)
+            except BadBatchError as err:
+                self.bad_batches += 1
+                log.warning("skipped a bad replay sample (%d so far): %s", self.bad_batches, err)
+                continue
+            except DivergenceError as err:
+                kept = f"the last good checkpoint is {self.last_checkpoint}" if self.last_checkpoint else "no checkpoint was written yet"
+                self.stop_reason = f"diverged at update {self.updates + 1}: {err}"
+                raise DivergenceError(f"{self.algorithm.name} learner {self.stop_reason}; {kept}") from err
+            self.updates += 1
+            for key, value in metrics.items():
+                self._train_sums[key] = self._train_sums.get(key, 0.0) + float(value)
+            self._train_count += 1
+            if self.updates % self.cfg.weights_every == 0:
+                self.publish_weights(self.version + 1)
+            if self.cfg.checkpoint_every_updates and self.updates % self.cfg.checkpoint_every_updates == 0:
+                self.checkpoint()
+        return done
+
+    # ---- outputs ---------------------------------------------------------------------------
+
+    def publish_weights(self, version: int) -> None:
+        self.weights.publish(self.algorithm.weights_message(version))
+        self.version = version
+
+    def _publish_credits(self) -> None:
+        if self.credit_publisher is None or not self.senders:
+            return
+        with self._lock:
+            received = {sender: stats.received for sender, stats in self.senders.items()}
+        credits = self.limiter.credits(received)
+        now = self.clock()
+        if credits != self._last_credits or now - self._last_credits_t >= 1.0:  # resend a second later in case one was missed
+            self.credit_publisher.publish_credits(credits)
+            self._last_credits, self._last_credits_t = credits, now
+
+    def episode_stats(self) -> dict[str, float]:
+        """Mean return, length and reward terms, and outcome rates, over the recent window."""
+        if not self.episodes:
+            return {}
+        count = len(self.episodes)
+        stats = {
+            "return": float(np.mean([e.episode_return for e in self.episodes])),
+            "length": float(np.mean([e.length for e in self.episodes])),
+            "path_length": float(np.mean([e.path_length for e in self.episodes])),
+        }
+        for outcome in OUTCOMES:
+            stats[f"{outcome}_rate"] = sum(e.outcome == outcome for e in self.episodes) / count
+        terms: dict[str, list[float]] = {}
+        for episode in self.episodes:
+            for name, value in episode.reward_terms.items():
+                terms.setdefault(name, []).append(float(value))
+        for name, values in terms.items():
+            stats[name] = float(np.mean(values))
+        return stats
+
+    def _rates(self) -> tuple[float, float]:
+        """(updates/s, env steps/s) over the last ~10 s."""
+        now = self.clock()
+        if not self._rate_marks:
+            return 0.0, 0.0
+        t0, updates0, env0 = self._rate_marks[0]
+        elapsed = now - t0
+        if elapsed <= 0:
+            return 0.0, 0.0
+        return (self.updates - updates0) / elapsed, (self.env_steps - env0) / elapsed
+
+    def log_metrics(self) -> None:
+        """Log learner, training (means since the last log) and episode metrics at step = env steps."""
+        now = self.clock()
+        updates_per_s, env_steps_per_s = self._rates()
+        scalars: dict[str, float] = {
+            "learner/updates": self.updates,
+            "learner/version": self.version,
+            "learner/replay_size": len(self.replay),
+            "learner/updates_per_s": updates_per_s,
+            "learner/env_steps_per_s": env_steps_per_s,
+            "learner/rejected_rows": sum(s.dropped for s in self.senders.values()),
+            "learner/bad_batches": self.bad_batches,
+            "learner/episodes": self.episodes_total,
+        }
+        if self._lag_rows:
+            scalars["learner/policy_lag"] = self._lag_sum / self._lag_rows
+        if self._train_count:
+            scalars.update({f"train/{k}": v / self._train_count for k, v in self._train_sums.items()})
+        scalars.update({f"episode/{k}": v for k, v in self.episode_stats().items()})
+        if self.logger is not None:
+            self.logger.log(self.env_steps, **scalars)
+        self._train_sums, self._train_count, self._lag_sum, self._lag_rows = {}, 0, 0.0, 0
+        self._last_log_t, self._last_log_updates = now, self.updates
+
+    def status(self) -> dict[str, Any]:
+        """JSON-able snapshot of the learner, safe to call from another thread (the status queryable)."""
+        updates_per_s, env_steps_per_s = self._rates()
+        with self._lock:
+            senders = {
+                sender: {**dataclasses.asdict(stats), "policy_lag": self.version - stats.last_version if stats.last_version >= 0 else None}
+                for sender, stats in self.senders.items()
+            }
+            episodes = self.episode_stats()
+            outcomes = dict(self.outcome_totals)
+        return {
+            "role": "learner",
+            "algo": self.algorithm.name,
+            "steps": self.steps,
+            "updates": self.updates,
+            "version": self.version,
+            "env_steps": self.env_steps,
+            "updates_per_s": updates_per_s,
+            "env_steps_per_s": env_steps_per_s,
+            "elapsed_s": self.clock() - self._run_start,
+            "replay": {"size": len(self.replay), "capacity": self.replay.capacity, "fill": len(self.replay) / self.replay.capacity},
+            "ratio": {
+                "samples_per_insert": self.samples_per_insert,
+                "batch_size": self.batch_size,
+                "min_replay_size": self.min_replay_size,
+                "inserts": self.limiter.inserts,
+                "insert_allowance": self.limiter.insert_allowance(),
+                "can_update": self.limiter.can_update(),
+            },
+            "senders": senders,
+            "episodes": {"total": self.episodes_total, "outcomes": outcomes, "recent": episodes},
+            "recent_success_rate": episodes.get("success_rate"),
+            "rejected_rows": sum(s["dropped"] for s in senders.values()),
+            "rejected_batches": self.rejected_batches,
+            "bad_batches": self.bad_batches,
+            "last_checkpoint": str(self.last_checkpoint) if self.last_checkpoint else None,
+            "stop_reason": self.stop_reason,
+        }
+
+    # ---- checkpoints -----------------------------------------------------------------------
+
+    def _counters(self) -> dict[str, Any]:
+        return {
+            "updates": self.updates,
+            "env_steps": self.env_steps,
+            "version": self.version,
+            "steps": self.steps,
+            "episodes_total": self.episodes_total,
+            "outcome_totals": dict(self.outcome_totals),
+            "rejected_batches": self.rejected_batches,
+            "bad_batches": self.bad_batches,
+            "senders": {sender: dataclasses.asdict(stats) for sender, stats in self.senders.items()},
+            "limiter": self.limiter.state_dict(),
+        }
+
+    def checkpoint(self) -> Path | None:
+        """Write run_dir/latest.pt (atomically); a refused or failed write is logged and the old file kept."""
+        self._last_checkpoint_t = self.clock()
+        config = {"algo": dataclasses.asdict(self.algo_cfg), "service": dataclasses.asdict(self.cfg)}
+        try:
+            path = save_checkpoint(
+                self.run_dir / LATEST,
+                algorithm=self.algorithm,
+                counters=self._counters(),
+                config=config,
+                replay=self.replay if self.cfg.save_replay else None,
+            )
+        except (CheckpointError, OSError) as err:
+            log.error("checkpoint not written, keeping %s: %s", self.last_checkpoint, err)
+            return None
+        self.last_checkpoint = path
+        return path
+
+    def resume(self, run_dir: str | Path | None = None) -> bool:
+        """Continue from `run_dir/latest.pt` (default: this run's); False if there is none.
+
+        Raises CheckpointError if it is for another algo or config. Without a saved replay buffer
+        the ratio starts afresh, so the buffer refills to min_replay_size before updates resume.
+        """
+        path = Path(run_dir or self.run_dir) / LATEST
+        if not path.exists():
+            return False
+        checkpoint = load_checkpoint(path)
+        counters = restore(checkpoint, self.algorithm, self.replay)
+        self.updates = int(counters["updates"])
+        self.env_steps = int(counters["env_steps"])
+        self.version = int(counters["version"])
+        self.steps = int(counters.get("steps", 0))
+        self.episodes_total = int(counters.get("episodes_total", 0))
+        self.outcome_totals = dict(counters.get("outcome_totals", {}))
+        self.rejected_batches = int(counters.get("rejected_batches", 0))
+        self.bad_batches = int(counters.get("bad_batches", 0))
+        self.senders = {sender: SenderStats(**stats) for sender, stats in counters.get("senders", {}).items()}
+        self.limiter = self._new_limiter()
+        if checkpoint.get("replay") is not None:
+            self.limiter.load_state_dict(counters["limiter"])
+        self._last_log_updates = self.updates
+        self.last_checkpoint = path
+        log.info("resumed %s from %s at update %d, version %d", self.algorithm.name, path, self.updates, self.version)
+        return True
+
+    # ---- the loop --------------------------------------------------------------------------
+
+    def budget_reached(self) -> str | None:
+        """Why the run should stop now, or None."""
+        if self.cfg.max_updates is not None and self.updates >= self.cfg.max_updates:
+            return f"max_updates {self.cfg.max_updates} reached"
+        if self.cfg.max_env_steps is not None and self.env_steps >= self.cfg.max_env_steps:
+            return f"max_env_steps {self.cfg.max_env_steps} reached"
+        if self.cfg.max_seconds is not None and self.clock() - self._run_start >= self.cfg.max_seconds:
+            return f"max_seconds {self.cfg.max_seconds} reached"
+        return None
+
+    def run(self, stop_event: threading.Event | None = None) -> dict[str, Any]:
+        """Loop `step()` until a budget is reached or `stop_event` is set; final log and checkpoint; returns status().
+
+        On divergence, raises DivergenceError naming the last good checkpoint, which is left untouched.
+        """
+        stop_event = stop_event or threading.Event()
+        self.start()
+        try:
+            while True:
+                if stop_event.is_set():
+                    self.stop_reason = "stop requested"
+                    break
+                reason = self.budget_reached()
+                if reason:
+                    self.stop_reason = reason
+                    break
+                if self.step() == 0:
+                    stop_event.wait(self.cfg.idle_wait_s)
+        except DivergenceError as err:
+            log.error("%s", err)
+            if self.logger is not None:
+                self.log_metrics()
+                self.logger.flush()
+            raise
+        if self.logger is not None:
+            self.log_metrics()
+            self.logger.flush()
+        self.checkpoint()
+        log.info("learner stopped: %s", self.stop_reason)
+        return self.status()

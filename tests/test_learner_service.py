@@ -1,0 +1,285 @@
+"""The learner service with fakes (STYLE 9): accounting, weight versions, ratio gating, divergence, resume.
+
+Plus the metrics logger, and one short run with the real small-profile SAC.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from common.types import EpisodeSummary, ReplaySample, TransitionBatch, WeightsMessage
+from learner.algorithms import BadBatchError, DivergenceError
+from learner.checkpoint import load_checkpoint
+from learner.metrics_log import MetricsLogger, read_metrics
+from learner.replay import ReplayBuffer
+from learner.service import Learner, LearnerServiceConfig
+
+OBS, ACT, BATCH = 3, 2, 4
+
+
+@dataclasses.dataclass
+class FakeAlgoConfig:
+    algo: str = "fake"
+    batch_size: int = BATCH
+    learning_starts: int = 0
+
+
+class FakeAlgorithm:
+    """Counts updates; raises DivergenceError at update `diverge_at`, BadBatchError at those in `bad_at`."""
+
+    name = "fake"
+
+    def __init__(self, config: FakeAlgoConfig | None = None, diverge_at: int | None = None, bad_at: tuple[int, ...] = ()):
+        self.config = config or FakeAlgoConfig()
+        self.num_updates = 0
+        self.calls = 0
+        self.param = torch.zeros(2)
+        self.diverge_at, self.bad_at = diverge_at, bad_at
+        self.sample_shapes: set[tuple[int, ...]] = set()
+
+    def update(self, batch: ReplaySample) -> dict[str, float]:
+        self.calls += 1
+        self.sample_shapes.add(batch.obs.shape)
+        if self.calls in self.bad_at:
+            raise BadBatchError("non-finite input")
+        if self.calls == self.diverge_at:
+            raise DivergenceError("qf1_loss is nan")
+        self.num_updates += 1
+        self.param += 1
+        return {"qf1_loss": 1.0 / self.num_updates}
+
+    def weights_message(self, version: int) -> WeightsMessage:
+        return WeightsMessage(version, {"param": self.param.numpy().copy()}, {"algo": self.name})
+
+    def greedy_action(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros((len(obs), ACT), np.float32)
+
+    def state_dict(self) -> dict:
+        return {"param": self.param.clone(), "num_updates": self.num_updates}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.param = state["param"].clone()
+        self.num_updates = state["num_updates"]
+
+
+class FakeStream:
+    def __init__(self) -> None:
+        self.items: list = []
+
+    def push(self, sender: str, version: int, payload) -> None:
+        self.items.append((sender, version, payload))
+
+    def drain(self, max_items: int | None = None):
+        n = len(self.items) if max_items is None else max_items
+        out, self.items = self.items[:n], self.items[n:]
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+class FakeWeights:
+    def __init__(self) -> None:
+        self.messages: list[WeightsMessage] = []
+
+    def publish(self, msg: WeightsMessage) -> None:
+        self.messages.append(msg)
+
+    def close(self) -> None:
+        pass
+
+
+class FakeCredits:
+    def __init__(self) -> None:
+        self.published: list[dict[str, int]] = []
+
+    def publish_credits(self, credits: dict[str, int]) -> None:
+        self.published.append(dict(credits))
+
+    def close(self) -> None:
+        pass
+
+
+def batch(n: int, nan_rows: tuple[int, ...] = (), obs_dim: int = OBS) -> TransitionBatch:
+    obs = np.random.default_rng(n).normal(size=(n, obs_dim)).astype(np.float32)
+    rewards = np.ones(n, np.float32)
+    rewards[list(nan_rows)] = np.nan
+    return TransitionBatch(obs, np.zeros((n, ACT), np.float32), rewards, obs.copy(), np.zeros(n, bool), np.zeros(n, bool))
+
+
+def make_learner(tmp_path: Path, algorithm=None, capacity: int = 1000, logger=None, **service) -> tuple[Learner, FakeStream, FakeWeights, FakeCredits]:
+    defaults = dict(min_replay_size=8, samples_per_insert_tolerance=2, max_updates_per_step=1000, weights_every=3,
+                    checkpoint_every_s=0, log_every=1000, log_every_s=1e9)
+    cfg = LearnerServiceConfig(**{**defaults, **service})
+    algorithm = algorithm or FakeAlgorithm()
+    stream, weights, credits = FakeStream(), FakeWeights(), FakeCredits()
+    learner = Learner(algorithm.config, cfg, algorithm, ReplayBuffer(capacity, OBS, ACT), stream, weights, credits, logger, tmp_path)
+    return learner, stream, weights, credits
+
+
+def test_every_transition_is_accounted_for(tmp_path: Path):
+    learner, stream, _, _ = make_learner(tmp_path)
+    stream.push("a", 0, batch(10, nan_rows=(2, 5)))
+    stream.push("b", 0, batch(7))
+    stream.push("a", 0, batch(3, obs_dim=OBS + 1))  # malformed: wrong obs width
+    stream.push("b", 0, [EpisodeSummary(1.0, 5, "success", 2.0, {"r_vel": 0.5}, 0)])
+    stream.push("c", 0, batch(4, nan_rows=(0, 1, 2, 3)))
+    learner.step()
+    status = json.loads(json.dumps(learner.status()))  # JSON-able
+    senders = status["senders"]
+    for stats in senders.values():
+        assert stats["received"] == stats["inserted"] + stats["dropped"]
+    assert senders["a"] == {**senders["a"], "received": 13, "inserted": 8, "dropped": 5, "batches": 2, "rejected_batches": 1}
+    assert senders["b"]["inserted"] == 7 and senders["b"]["episodes"] == 1
+    assert senders["c"]["dropped"] == 4
+    assert len(learner.replay) == learner.replay.inserted == 15
+    assert status["env_steps"] == 24
+    assert status["rejected_rows"] == 9 and status["rejected_batches"] == 1
+    assert status["recent_success_rate"] == 1.0
+
+
+def test_weight_versions_start_at_zero_and_increase(tmp_path: Path):
+    learner, stream, weights, _ = make_learner(tmp_path, weights_every=3)
+    learner.step()
+    assert [m.version for m in weights.messages] == [0]  # actors can begin before any update
+    for _ in range(10):
+        stream.push("a", 0, batch(4))
+        learner.step()
+    versions = [m.version for m in weights.messages]
+    assert versions == list(range(len(versions)))
+    assert versions[-1] == learner.updates // 3 == learner.version
+    # each version carries the weights after version * weights_every updates
+    assert [float(m.state["param"][0]) for m in weights.messages] == [3.0 * v for v in versions]
+
+
+def test_updates_gated_by_the_ratio(tmp_path: Path):
+    # batch 4, one update per transition: samples_per_insert 4, window [32 - 8, 32 + 8] samples
+    learner, stream, _, credits = make_learner(tmp_path, min_replay_size=8, samples_per_insert_tolerance=2)
+    stream.push("a", 0, batch(7))
+    learner.step()
+    assert learner.updates == 0  # below the minimum replay size
+    stream.push("a", 0, batch(1))
+    learner.step()
+    assert learner.updates == 2  # diff 32 -> 28 -> 24; a third would go below 24
+    assert credits.published[-1] == {"a": 12}  # allowance floor((40 + 8) / 4) - 8 = 4
+    learner.step()
+    assert learner.updates == 2  # no new data, no update
+    stream.push("a", 0, batch(1))
+    learner.step()
+    assert learner.updates == 3
+    for _ in range(50):
+        stream.push("a", 0, batch(5))
+        learner.step()
+    # one update per transition after the first 8, within the tolerance of 2
+    assert abs(learner.updates - (learner.replay.inserted - 8)) <= 2
+    assert learner.algorithm.sample_shapes == {(BATCH, OBS)}
+
+
+def test_divergence_stops_run_and_keeps_last_good_checkpoint(tmp_path: Path):
+    algorithm = FakeAlgorithm(diverge_at=7)
+    learner, stream, _, _ = make_learner(tmp_path, algorithm=algorithm, checkpoint_every_updates=5)
+    for _ in range(5):
+        stream.push("a", 0, batch(4))
+    with pytest.raises(DivergenceError, match=r"diverged at update 7.*latest\.pt"):
+        learner.run(threading.Event())
+    saved = load_checkpoint(tmp_path / "latest.pt")
+    assert saved["counters"]["updates"] == 5  # not overwritten by a final checkpoint
+    assert learner.status()["stop_reason"].startswith("diverged")
+
+
+def test_bad_batches_are_counted_and_skipped(tmp_path: Path):
+    learner, stream, _, _ = make_learner(tmp_path, algorithm=FakeAlgorithm(bad_at=(2,)))
+    stream.push("a", 0, batch(10))
+    learner.step()
+    assert learner.bad_batches == 1
+    assert learner.updates == learner.algorithm.num_updates == learner.algorithm.calls - 1
+
+
+def test_run_stops_on_budget_writes_final_checkpoint_and_resumes(tmp_path: Path):
+    learner, stream, _, _ = make_learner(tmp_path, max_updates=20, save_replay=True, weights_every=5)
+    for _ in range(20):
+        stream.push("a", 2, batch(4))
+    status = learner.run(threading.Event())
+    assert status["updates"] == 20 and "max_updates" in status["stop_reason"]
+    assert status["senders"]["a"]["policy_lag"] == 4 - 2
+    counters = load_checkpoint(tmp_path / "latest.pt")["counters"]
+    assert (counters["updates"], counters["version"]) == (20, 4)
+
+    resumed, _, weights, _ = make_learner(tmp_path, max_updates=20, save_replay=True, weights_every=5)
+    assert resumed.resume()
+    assert (resumed.updates, resumed.version, resumed.algorithm.num_updates) == (20, 4, 20)
+    assert len(resumed.replay) == len(learner.replay)
+    assert resumed.limiter.state_dict() == learner.limiter.state_dict()
+    resumed.run(threading.Event())  # budget already spent: stops at once
+    assert [m.version for m in weights.messages] == [4]  # the restored version, republished for actors
+
+
+def test_resume_without_checkpoint_returns_false(tmp_path: Path):
+    learner, *_ = make_learner(tmp_path)
+    assert learner.resume() is False
+
+
+def test_stop_event_ends_run(tmp_path: Path):
+    learner, *_ = make_learner(tmp_path)
+    stop = threading.Event()
+    timer = threading.Timer(0.05, stop.set)
+    timer.start()
+    status = learner.run(stop)
+    assert status["stop_reason"] == "stop requested"
+    assert learner.steps < 1000  # waited while idle instead of spinning
+    assert (tmp_path / "latest.pt").exists()
+
+
+def test_metrics_logger_writes_jsonl_and_tensorboard(tmp_path: Path):
+    with MetricsLogger(tmp_path) as logger:
+        logger.log(10, **{"train/loss": 0.5, "train/alpha": float("nan"), "bad": "text"})
+        logger.log(20, **{"train/loss": float("inf")})
+    records = read_metrics(tmp_path)
+    assert [r["step"] for r in records] == [10, 20]
+    assert records[0]["train/loss"] == 0.5 and records[0]["train/alpha"] is None and "bad" not in records[0]
+    assert records[1]["train/loss"] is None
+    assert list(tmp_path.glob("events.out.tfevents.*"))
+    logger.log(30, x=1.0)  # after close: ignored, never raises
+
+
+def test_learner_logs_training_and_episode_metrics(tmp_path: Path):
+    logger = MetricsLogger(tmp_path, tensorboard=False)
+    learner, stream, _, _ = make_learner(tmp_path, logger=logger, log_every=1)
+    episodes = [EpisodeSummary(10.0, 20, outcome, 3.0, {"r_map": 1.0}, 0) for outcome in ("success",) * 3 + ("collision",)]
+    stream.push("a", 0, episodes)
+    stream.push("a", 0, batch(12))
+    learner.step()
+    logger.close()
+    last = read_metrics(tmp_path)[-1]
+    assert last["step"] == 12
+    assert last["episode/success_rate"] == 0.75 and last["episode/collision_rate"] == 0.25
+    assert last["episode/r_map"] == 1.0 and last["train/qf1_loss"] > 0
+
+
+def test_real_small_sac_trains_and_checkpoints(tmp_path: Path):
+    from learner.algorithms import make_algorithm
+    from learner.config import algo_config
+
+    cfg = algo_config("sac", "small", hidden=(32, 32), batch_size=16, learning_starts=32)
+    algorithm = make_algorithm(cfg, obs_dim=OBS, act_dim=ACT)
+    stream, weights = FakeStream(), FakeWeights()
+    service = LearnerServiceConfig(max_updates=10, weights_every=5, checkpoint_every_s=0, log_every_s=1e9)
+    learner = Learner(cfg, service, algorithm, ReplayBuffer(1000, OBS, ACT), stream, weights, None, None, tmp_path)
+    for _ in range(6):
+        stream.push("a", 0, batch(16))
+    status = learner.run(threading.Event())
+    assert status["updates"] == 10 and algorithm.num_updates == 10
+    assert [m.version for m in weights.messages] == [0, 1, 2]
+
+    again = Learner(cfg, service, make_algorithm(cfg, obs_dim=OBS, act_dim=ACT), ReplayBuffer(1000, OBS, ACT),
+                    FakeStream(), FakeWeights(), None, None, tmp_path)
+    assert again.resume() and again.algorithm.num_updates == 10
+    obs = np.zeros((2, OBS), np.float32)
+    np.testing.assert_allclose(again.algorithm.greedy_action(obs), algorithm.greedy_action(obs))
