@@ -175,6 +175,8 @@ class Learner:
         self._train_count = 0
         self._lag_sum = 0.0
         self._lag_rows = 0
+        self._credit_received: dict[str, int] = {}
+        """Transitions received per sender by this process (not restored on resume: new actors count from 0)."""
         self._last_credits: dict[str, int] = {}
         self._last_credits_t = -math.inf
 
@@ -232,6 +234,7 @@ class Learner:
         if isinstance(payload, TransitionBatch):
             rows = len(payload)
             stats.received += rows
+            self._credit_received[sender] = self._credit_received.get(sender, 0) + rows
             stats.batches += 1
             self.env_steps += rows
             try:
@@ -296,10 +299,10 @@ class Learner:
         self.version = version
 
     def _publish_credits(self) -> None:
-        if self.credit_publisher is None or not self.senders:
+        if self.credit_publisher is None or not self._credit_received:
             return
         with self._lock:
-            received = {sender: stats.received for sender, stats in self.senders.items()}
+            received = dict(self._credit_received)
         credits = self.limiter.credits(received)
         now = self.clock()
         if credits != self._last_credits or now - self._last_credits_t >= 1.0:  # resend a second later in case one was missed

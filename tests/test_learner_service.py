@@ -221,6 +221,19 @@ def test_run_stops_on_budget_writes_final_checkpoint_and_resumes(tmp_path: Path)
     assert [m.version for m in weights.messages] == [4]  # the restored version, republished for actors
 
 
+def test_credits_after_resume_count_from_this_process(tmp_path: Path):
+    learner, stream, _, _ = make_learner(tmp_path, max_updates=5)
+    for _ in range(10):
+        stream.push("a", 0, batch(4))
+    learner.run(threading.Event())
+    resumed, stream, _, credits = make_learner(tmp_path)
+    assert resumed.resume() and resumed.senders["a"].received == 40  # history kept for status
+    stream.push("a", 0, batch(4))
+    resumed.step()
+    # a restarted actor counts its sent transitions from 0: its credit must not start at 40 + share
+    assert credits.published[-1]["a"] == 4 + resumed.limiter.insert_allowance()
+
+
 def test_resume_without_checkpoint_returns_false(tmp_path: Path):
     learner, *_ = make_learner(tmp_path)
     assert learner.resume() is False
