@@ -310,3 +310,31 @@ def _from_ros(data: dict, path: Path) -> NavMap:
 def save_native(nav_map_data: dict, path: Path) -> None:
     """Write a native map description (a dict in the documented format) as YAML."""
     path.write_text(yaml.safe_dump(nav_map_data, sort_keys=False))
+
+
+def sample_eval_protocol(
+    nav_map: NavMap,
+    num_goals: int,
+    seed: int,
+    start_clearance: float = 0.45,
+    goal_clearance: float = 0.35,
+    min_distance: float = 1.0,
+    max_distance: float = 6.0,
+) -> tuple[tuple[float, float, float], np.ndarray]:
+    """A fixed start (the map's, or one sampled) and `num_goals` seeded goals reachable from it (§5.2)."""
+    rng = np.random.default_rng(seed)
+    if nav_map.start is not None:
+        start = nav_map.start
+    else:
+        x, y = nav_map.sample_free(rng, 1, start_clearance)[0]
+        start = (float(x), float(y), float(rng.uniform(-np.pi, np.pi)))
+    reachable = nav_map.reachable_from(start[:2], goal_clearance)
+    rows, cols = np.nonzero(reachable)
+    gx, gy = nav_map.cell_to_world(rows, cols)
+    dist = np.hypot(gx - start[0], gy - start[1])
+    keep = (dist >= min_distance) & (dist <= max_distance)
+    if not keep.any():
+        raise MapError(f"{nav_map.source}: no reachable goal {min_distance}-{max_distance} m from the start {start[:2]}")
+    pick = rng.choice(np.flatnonzero(keep), size=num_goals, replace=keep.sum() < num_goals)
+    goals = np.column_stack([gx[pick], gy[pick]])
+    return start, np.round(goals, 3)

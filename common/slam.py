@@ -81,34 +81,42 @@ class OccupancyGrids:
         heading; ranges and hit are (N, B).
         """
         cfg = self.config
-        n = len(env_ids)
-        before = self.known_count[env_ids].copy()
-        step = cfg.resolution
-        num_samples = int(np.ceil(range_max / step))
+        ids = np.asarray(env_ids, dtype=np.int64)
+        before = self.known_count[ids].copy()
+        step = np.float32(cfg.resolution)
+        inv = np.float32(1.0 / cfg.resolution)
+        width, height = self.width, self.height
+        # grid coordinates (in cells) of each scan origin, kept inside the grid
+        gx0 = np.clip((poses[:, 0] - self.origin[0]) * inv, 0, width - 1e-3).astype(np.float32)
+        gy0 = np.clip((poses[:, 1] - self.origin[1]) * inv, 0, height - 1e-3).astype(np.float32)
         world = poses[:, 2:3] + beam_angles[None, :]  # (N, B)
         cos, sin = np.cos(world).astype(np.float32), np.sin(world).astype(np.float32)
-        # sample each beam once per cell length; stop half a cell short of the end point
-        dist = (np.arange(num_samples, dtype=np.float32) + 0.5) * np.float32(step)  # (M,)
-        inv = np.float32(1.0 / step)
-        gx0 = ((poses[:, 0] - self.origin[0]) * inv).astype(np.float32)[:, None, None]
-        gy0 = ((poses[:, 1] - self.origin[1]) * inv).astype(np.float32)[:, None, None]
-        along = dist * inv  # in cells
-        cols = (gx0 + cos[:, :, None] * along).astype(np.int32)  # (N, B, M)
-        rows = (gy0 + sin[:, :, None] * along).astype(np.int32)
-        limit = (ranges - np.float32(0.5 * step)).astype(np.float32)
-        inside = (dist[None, None, :] < limit[:, :, None]) & (cols >= 0) & (cols < self.width) & (rows >= 0) & (rows < self.height)
-        base = (np.asarray(env_ids, dtype=np.int64) * self.cells).astype(np.int64)
-        flat = (rows.astype(np.int64) * self.width + cols)[inside] + np.broadcast_to(base[:, None, None], inside.shape)[inside]
-        self._apply(flat, cfg.log_odds_free)
+        # end of each beam in cells, shortened so every sample stays inside the grid (convex box)
+        length = np.minimum(ranges.astype(np.float32) * inv, self._box_exit(gx0, gy0, cos, sin))
+        num_samples = int(np.ceil(range_max * inv))
+        along = np.arange(num_samples, dtype=np.float32) + np.float32(0.5)  # one sample per cell length
+        valid = along[None, None, :] < (length - np.float32(0.5))[:, :, None]  # stop half a cell short
+        cols = (gx0[:, None, None] + cos[:, :, None] * along).astype(np.int32)
+        rows = (gy0[:, None, None] + sin[:, :, None] * along).astype(np.int32)
+        base = (ids * self.cells).astype(np.int32)
+        flat = rows * np.int32(width) + cols + base[:, None, None]
+        self._apply(flat[valid], cfg.log_odds_free)
 
-        hx = poses[:, 0:1] + cos * ranges
-        hy = poses[:, 1:2] + sin * ranges
-        # a hit on the outer wall lies on the grid's edge: clamp it into the border cell
-        hcol = np.clip(((hx - self.origin[0]) * inv).astype(np.int64), 0, self.width - 1)
-        hrow = np.clip(((hy - self.origin[1]) * inv).astype(np.int64), 0, self.height - 1)
-        hits = (hrow * self.width + hcol + base[:, None])[hit]
+        end = np.maximum(length - np.float32(1e-3), 0)
+        hcol = (gx0[:, None] + cos * end).astype(np.int32)
+        hrow = (gy0[:, None] + sin * end).astype(np.int32)
+        hits = (hrow * np.int32(width) + hcol + base[:, None])[hit]
         self._apply(hits, cfg.log_odds_occupied)
-        return self.known_count[env_ids] - before
+        return self.known_count[ids] - before
+
+    def _box_exit(self, gx0: np.ndarray, gy0: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
+        """Distance in cells (N, B) from each origin along each beam to the grid's border."""
+        tiny = np.float32(1e-9)
+        w, h = np.float32(self.width - 1e-3), np.float32(self.height - 1e-3)
+        with np.errstate(divide="ignore"):
+            tx = np.where(cos > tiny, (w - gx0[:, None]) / cos, np.where(cos < -tiny, -gx0[:, None] / cos, np.inf))
+            ty = np.where(sin > tiny, (h - gy0[:, None]) / sin, np.where(sin < -tiny, -gy0[:, None] / sin, np.inf))
+        return np.minimum(tx, ty).astype(np.float32)
 
     def _apply(self, flat: np.ndarray, delta: float) -> None:
         """Add `delta` once to each distinct cell in `flat` and keep the per-robot counts exact."""
@@ -121,12 +129,14 @@ class OccupancyGrids:
         old = self.log_odds[unique]
         new = np.clip(old + np.float32(delta), -cfg.log_odds_clamp, cfg.log_odds_clamp)
         self.log_odds[unique] = new
-        thr = cfg.known_threshold
-        env = unique // self.cells
-        d_occ = (new > thr).astype(np.int64) - (old > thr)
-        d_free = (new < -thr).astype(np.int64) - (old < -thr)
-        self.occupied_count += np.bincount(env, weights=d_occ, minlength=self.num_envs).astype(np.int64)
-        self.free_count += np.bincount(env, weights=d_free, minlength=self.num_envs).astype(np.int64)
+        thr = np.float32(cfg.known_threshold)
+        d_occ = (new > thr).view(np.int8) - (old > thr).view(np.int8)
+        d_free = (new < -thr).view(np.int8) - (old < -thr).view(np.int8)
+        for counts, change in ((self.occupied_count, d_occ), (self.free_count, d_free)):
+            changed = np.flatnonzero(change)  # few cells change state per scan: count only those
+            if changed.size:
+                env = unique[changed] // self.cells
+                counts += np.bincount(env, weights=change[changed], minlength=self.num_envs).astype(np.int64)
 
     def render(self, env: int) -> np.ndarray:
         """uint8 image (H, W), row 0 at the top: 127 unknown, white free, black occupied."""
