@@ -1,0 +1,122 @@
+"""Multi-host over a real (virtual) network: two network namespaces joined by a veth pair.
+
+A learner-side listener runs in one namespace and an actor-side publisher in the other, both with
+`ip netns exec`; the transitions must cross the veth link. Needs root and iproute2; skipped
+otherwise. The namespaces (and so the veth pair) are always deleted, even on failure.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import textwrap
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.netns, pytest.mark.timeout(120)]
+
+REPO = Path(__file__).resolve().parents[1]
+RUN = "netns"
+BATCHES, BATCH_SIZE = 50, 64
+PORT = 7447
+
+LISTENER = textwrap.dedent(f"""
+    import json, sys, time, zenoh
+    from deploy.zenoh_transport import ZenohTransitionStream, make_config
+    endpoint = sys.argv[1]
+    with zenoh.open(make_config("peer", listen=[endpoint])) as session:
+        stream = ZenohTransitionStream(session, {RUN!r})
+        print("ready", flush=True)
+        received, deadline = 0, time.monotonic() + 60
+        while received < {BATCHES * BATCH_SIZE} and time.monotonic() < deadline:
+            received += sum(len(item) for _, _, item in stream.drain(timeout=0.2))
+        print(json.dumps({{"received": received, "counters": stream.counters()}}), flush=True)
+        stream.close()
+""")
+
+PUBLISHER = textwrap.dedent(f"""
+    import sys, time, numpy as np, zenoh
+    from common import keys
+    from common.types import TransitionBatch
+    from deploy.zenoh_transport import ZenohTransitionSink, make_config
+    endpoint = sys.argv[1]
+    n = {BATCH_SIZE}
+    batch = TransitionBatch(np.zeros((n, 25), np.float32), np.zeros((n, 2), np.float32), np.zeros(n, np.float32),
+                            np.zeros((n, 25), np.float32), np.zeros(n, bool), np.zeros(n, bool))
+    with zenoh.open(make_config("peer", connect=[endpoint])) as session:
+        probe = session.declare_publisher(keys.transitions({RUN!r}, "remote"))
+        deadline = time.monotonic() + 30
+        while not probe.matching_status and time.monotonic() < deadline:
+            time.sleep(0.05)
+        probe.undeclare()
+        sink = ZenohTransitionSink(session, {RUN!r}, "remote")
+        for _ in range({BATCHES}):
+            sink.publish_transitions(batch, policy_version=1)
+        time.sleep(0.5)
+        sink.close()
+""")
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
+
+
+@pytest.fixture
+def two_hosts() -> Iterator[tuple[str, str, str]]:
+    """(learner namespace, actor namespace, learner address), torn down afterwards."""
+    if shutil.which("ip") is None:
+        pytest.skip("iproute2's `ip` is not installed")
+    if os.geteuid() != 0:
+        pytest.skip("network namespaces need root")
+    tag = f"{os.getpid() % 100000}"
+    learner_ns, actor_ns = f"zenav-l{tag}", f"zenav-a{tag}"
+    subnet = f"10.213.{os.getpid() % 250}"
+    created: list[str] = []
+    try:
+        for ns in (learner_ns, actor_ns):
+            try:
+                _ip("netns", "add", ns)
+            except subprocess.CalledProcessError as err:
+                pytest.skip(f"cannot create network namespaces here: {err.stderr.decode().strip()}")
+            created.append(ns)
+        _ip("link", "add", f"zv-l{tag}", "netns", learner_ns, "type", "veth", "peer", "name", f"zv-a{tag}", "netns", actor_ns)
+        for ns, dev, host in ((learner_ns, f"zv-l{tag}", 1), (actor_ns, f"zv-a{tag}", 2)):
+            _ip("-n", ns, "addr", "add", f"{subnet}.{host}/24", "dev", dev)
+            _ip("-n", ns, "link", "set", dev, "up")
+            _ip("-n", ns, "link", "set", "lo", "up")
+        yield learner_ns, actor_ns, f"{subnet}.1"
+    finally:
+        for ns in created:  # deleting a namespace deletes its end of the veth pair, and so the pair
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=10)
+
+
+def _in_ns(ns: str, script: str, endpoint: str) -> subprocess.Popen:
+    return subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-c", script, endpoint], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_transitions_cross_namespaces(two_hosts) -> None:
+    learner_ns, actor_ns, address = two_hosts
+    endpoint = f"tcp/{address}:{PORT}"
+    listener = _in_ns(learner_ns, LISTENER, endpoint)
+    publisher = None
+    try:
+        assert listener.stdout.readline().strip() == "ready", listener.stderr.read()
+        publisher = _in_ns(actor_ns, PUBLISHER, endpoint)
+        out, err = listener.communicate(timeout=90)
+        assert listener.returncode == 0, err
+        result = json.loads(out.strip().splitlines()[-1])
+        assert result["received"] == BATCHES * BATCH_SIZE
+        counters = result["counters"]["remote"]
+        assert counters["missing"] == 0 and counters["frames_bad"] == {}
+        assert publisher.wait(timeout=30) == 0, publisher.stderr.read()
+    finally:
+        for proc in (listener, publisher):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=10)
