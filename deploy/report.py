@@ -58,7 +58,11 @@ ALGO_PAIRS = (("ddpg", "sac"), ("ddpg", "td3"), ("sac", "td3"))
 SIGNIFICANCE = 0.05
 REQUIRED_EPISODE_FIELDS = ("outcome", "steps", "time", "path_length", "lin_jerk", "ang_jerk", "return")
 REQUIRED_META_FIELDS = ("algo", "reward", "map")
-LEARNING_CURVE_KEYS = ("eval_success_rate", "success_rate", "episode_return")
+LEARNING_CURVE_KEYS = (
+    "eval_success_rate", "eval/success_rate", "success_rate", "episode/success_rate", "episode/collision_rate",
+    "episode_return", "episode/return", "eval/return",
+)  # fmt: skip
+"""metrics.jsonl keys plotted as learning curves when present (learner/metrics_log.py writes 'episode/...')."""
 OUTCOME_COLOURS = {"success": "tab:green", "collision": "tab:red", "timeout": "tab:orange"}
 
 
@@ -429,9 +433,10 @@ def _figure_per_episode(path: Path, results: list[EvalResult], indices: list[int
     fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     for ax, (title, field_name) in zip(axes, [("PathLength (m)", "path_length"), ("Time (s)", "time"), ("Steps", "steps")], strict=True):
         for result in results:
-            ax.plot(range(len(indices)), _metric_values(result, indices, field_name), marker=".", label=result.label)
+            ax.plot(indices, _metric_values(result, indices, field_name), marker=".", label=result.label)
         ax.set_ylabel(title)
-    axes[-1].set_xlabel("common successful episode (goal index " + ", ".join(map(str, indices[:8])) + ("..." if len(indices) > 8 else "") + ")")
+    axes[-1].xaxis.get_major_locator().set_params(integer=True)
+    axes[-1].set_xlabel(f"goal index of the {len(indices)} common successful episodes")
     axes[0].legend(fontsize=7, ncol=3)
     axes[0].set_title(f"Per-episode path length, time and steps on '{map_name}' (cf. Fig. 9 / 13)")
     fig.tight_layout()

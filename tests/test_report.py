@@ -95,7 +95,7 @@ def test_report_on_synthetic_dirs(tmp_path: Path, three_configs: list[Path]):
     ]
     run_dir = tmp_path / "run"
     run_dir.mkdir()
-    lines = [json.dumps({"step": 100 * k, "episode_return": float(k), "success_rate": k / 10}) for k in range(10)]
+    lines = [json.dumps({"step": 100 * k, "episode/return": float(k), "success_rate": k / 10, "time": 1.0}) for k in range(10)]
     (run_dir / "metrics.jsonl").write_text("\n".join(lines + ["{not json"]) + "\n")
     out = tmp_path / "report"
     report = write_report(three_configs + cluttered, out, train_dirs=[run_dir])
@@ -140,6 +140,7 @@ def test_report_on_synthetic_dirs(tmp_path: Path, three_configs: list[Path]):
         assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
         assert f"figures/{name}.png" in text
     assert "1 unreadable line(s)" in text
+    assert "Plotted: success_rate, episode/return." in text
     data = json.loads((out / "report.json").read_text())
     assert data["maps"]["sparse"]["common_success_indices"] == [0, 3, 5, 6, 7]
 
