@@ -770,7 +770,7 @@ def write_report(eval_dirs: list[Path], out: Path, train_dirs: list[Path] | None
             figures.append(figure.name)
             md += [f"![per-episode metrics on {name}](figures/{figure.name})", ""]
             jerk_panels = []
-            for column, field_name in (("AvgLinJerk", "lin_jerk"), ("AvgAngJerk", "ang_jerk")):
+            for column, field_name in (("AvgLinJerk (m/s³)²", "lin_jerk"), ("AvgAngJerk (rad/s³)²", "ang_jerk")):
                 values = [describe(_metric_values(r, indices, field_name)) for r in results_here]
                 jerk_panels.append((column, [v["mean"] for v in values], [v["std"] for v in values]))
             figure = figures_dir / f"jerk_{slug}.png"
