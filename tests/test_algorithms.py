@@ -85,6 +85,7 @@ def test_critic_loss_decreases_on_a_fixed_batch(algo, bf16):
     # a small SAC temperature keeps the sampled entropy bonus from dominating the target's noise
     algorithm = make_algorithm(small(algo, bf16=bf16, critic_lr=1e-3, initial_alpha=0.01))
     batch = make_batch()
+    batch.rewards[:] = 2.0 * batch.obs[:, 0] + batch.actions[:, 1]  # learnable, so the loss can fall well below its start
     losses = [algorithm.update(batch)["critic_loss"] for _ in range(40)]
     assert np.mean(losses[-5:]) < 0.5 * losses[0], losses
     assert algorithm.num_updates == 40
@@ -107,11 +108,14 @@ def test_target_networks_move_by_exactly_tau(algo):
     batch = make_batch()
     if algo == "td3":
         algorithm.update(batch)  # the first TD3 step leaves the targets alone
+    with torch.no_grad():  # targets well away from the online nets, so a wrong rate shows
+        for target in algorithm.qf_target.parameters():
+            target.add_(0.5)
     target_before = params(algorithm.qf_target)
     algorithm.update(batch)
     expected = [(1 - 0.01) * old + 0.01 * new for old, new in zip(target_before, params(algorithm.qf))]
     for got, want, old in zip(params(algorithm.qf_target), expected, target_before):
-        torch.testing.assert_close(got, want, rtol=0, atol=1e-6)
+        torch.testing.assert_close(got, want, rtol=0, atol=2e-7)
         assert not torch.equal(got, old)
     if algo != "sac":
         online = params(algorithm.actor)
