@@ -74,7 +74,7 @@ class NavMap:
             free = self.free_mask.astype(np.uint8)
             padded = cv2.copyMakeBorder(free, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
             dist = cv2.distanceTransform(padded, cv2.DIST_L2, 5)[1:-1, 1:-1] * self.mask_resolution
-            self._clearance_cache[key] = dist >= clearance
+            self._clearance_cache[key] = (dist >= clearance) & self.free_mask
         return self._clearance_cache[key]
 
     def cell_to_world(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

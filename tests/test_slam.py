@@ -1,0 +1,65 @@
+"""SLAM grid counts (O_c, F_c of eq. 6) against hand-counted cells."""
+
+import numpy as np
+
+from common.slam import OccupancyGrids, SlamConfig
+
+BOUNDS = (0.0, 0.0, 10.0, 10.0)
+
+
+def grids(n=1):
+    return OccupancyGrids(n, BOUNDS, SlamConfig(resolution=0.1))
+
+
+def scan(g, env, pose, angles, ranges, hit, range_max=5.0):
+    return g.update(np.array([env]), np.array([pose], float), np.array(angles, float),
+                    np.array([ranges], np.float32), np.array([hit]), range_max)
+
+
+def test_single_beam_free_cells_then_one_occupied():
+    g = grids()
+    # from the centre of cell (0, 50) along +x, an obstacle 2 m away: cells 1..19 free, cell 20 occupied
+    gained = scan(g, 0, (0.05, 5.05, 0.0), [0.0], [2.0], [True])
+    assert g.free_count[0] == 19 and g.occupied_count[0] == 1 and gained[0] == 20
+    grid = g.grid(0)
+    assert (grid[50, 1:20] < 0).all() and grid[50, 20] > 0 and grid[50, 21] == 0
+
+
+def test_same_scan_again_adds_nothing_and_miss_marks_no_obstacle():
+    g = grids()
+    scan(g, 0, (0.05, 5.05, 0.0), [0.0], [2.0], [True])
+    assert scan(g, 0, (0.05, 5.05, 0.0), [0.0], [2.0], [True])[0] == 0
+    g2 = grids()
+    scan(g2, 0, (0.05, 5.05, 0.0), [0.0], [3.0], [False], range_max=3.0)
+    assert g2.occupied_count[0] == 0 and g2.free_count[0] == 29
+
+
+def test_duplicate_beams_count_each_cell_once():
+    g = grids()
+    scan(g, 0, (0.05, 5.05, 0.0), [0.0, 0.0, 0.0], [2.0, 2.0, 2.0], [True, True, True])
+    assert g.free_count[0] == 19 and g.occupied_count[0] == 1
+    assert g.grid(0)[50, 5] == np.float32(-0.4)  # one free update, not three
+
+
+def test_robots_have_separate_grids_and_reset_clears_one():
+    g = grids(3)
+    poses = np.array([[0.05, 5.05, 0.0], [5.05, 0.05, np.pi / 2], [5.05, 5.05, 0.0]])
+    g.update(np.arange(3), poses, np.array([0.0]), np.array([[2.0], [1.0], [0.5]], np.float32), np.ones((3, 1), bool), 5.0)
+    np.testing.assert_array_equal(g.known_count, [20, 10, 5])
+    g.reset(np.array([1]))
+    np.testing.assert_array_equal(g.known_count, [20, 0, 5])
+    assert (g.grid(1) == 0).all() and (g.grid(0) != 0).any()
+
+
+def test_cell_changes_from_free_to_occupied():
+    g = grids()
+    scan(g, 0, (0.05, 5.05, 0.0), [0.0], [3.0], [False], range_max=3.0)  # cell 20 seen free
+    scan(g, 0, (0.05, 5.05, 0.0), [0.0], [2.0], [True])  # now something stands in cell 20
+    assert g.occupied_count[0] == 1 and g.free_count[0] == 28  # -0.4 + 0.85 > 0.2: occupied, not free
+    assert g.known_count[0] == 29
+
+
+def test_scans_stay_inside_the_grid_at_the_border():
+    g = grids()
+    gained = scan(g, 0, (9.95, 9.95, np.pi / 4), [0.0, 0.3], [4.0, 4.0], [True, True])
+    assert gained[0] >= 1 and g.known_count[0] == gained[0]
