@@ -52,6 +52,7 @@ def _step_info(batch: NavBatch, data: dict[str, np.ndarray], i: int | slice) -> 
         "pose": batch.pose[i].copy(),
         "goal": batch.goal[i].copy(),
         "scan": batch.ranges[i].copy(),
+        "steps": batch.steps[i].copy() if isinstance(i, slice) else int(batch.steps[i]),
         "distance": batch.distance[i].copy() if isinstance(i, slice) else float(batch.distance[i]),
         "path_length": batch.path_length[i].copy() if isinstance(i, slice) else float(batch.path_length[i]),
         "is_success": data["reached"][i].copy() if isinstance(i, slice) else bool(data["reached"][i]),

@@ -93,6 +93,9 @@ def save_checkpoint(
             "torch": torch.get_rng_state(),
         },
         "replay": replay.state_dict() if replay is not None else None,
+        # the actor network alone, as actors receive it: evaluation rebuilds the policy from this
+        # without importing the learner
+        "policy": _policy_entry(algorithm, counters),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -110,6 +113,11 @@ def save_checkpoint(
         raise
     _fsync_dir(path.parent)
     return path
+
+
+def _policy_entry(algorithm: Any, counters: dict[str, Any]) -> dict[str, Any]:
+    msg = algorithm.weights_message(int(counters.get("version", 0)))
+    return {"version": msg.version, "state": msg.state, "meta": msg.meta}
 
 
 def _fsync_dir(directory: Path) -> None:

@@ -1,0 +1,172 @@
+"""The actor: K simulated robots, a local copy of the policy, and a transition publisher.
+
+It depends only on Protocols (common/types.py): a `WeightSource` for policy weights and a
+`TransitionSink` for experience. The same class runs inside `zenav train --transport inproc`
+(stepped in turn with the learner) and as its own process over Zenoh (`run`).
+
+Call order: `start()` (fetches the first weights, resets the envs), then `step()` as often as
+wanted (or `run(stop_event)`), then `close()`.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.env import NavVectorEnv
+from common.policy import Policy, uniform_actions
+from common.sim import EnvConfig
+from common.types import ACT_DIM, OBS_DIM, EpisodeSummary, TransitionBatch, TransitionSink, WeightSource
+
+log = logging.getLogger("zenav.actor")
+
+
+@dataclass
+class ActorConfig:
+    actor_id: str = "actor-0"
+    """Unique name of this actor within the run (used in key expressions)."""
+    num_envs: int = 16
+    """Robots stepped together by one vector-env call."""
+    seed: int = 0
+    """Seeds the envs and the exploration noise."""
+    steps_per_publish: int = 4
+    """Env steps gathered before one transitions frame is published (frame = num_envs x this)."""
+    weights_timeout_s: float = 600.0
+    """How long `start` waits for a learner to answer with weights."""
+    max_env_steps: int | None = None
+    """Stop after this many env steps of this actor (None: until stopped)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+
+
+class _Episodes:
+    """Per-robot running sums for the episode summaries."""
+
+    def __init__(self, num_envs: int, terms: tuple[str, ...]) -> None:
+        self.terms = terms
+        self.returns = np.zeros(num_envs)
+        self.term_sums = {name: np.zeros(num_envs) for name in terms}
+
+    def add(self, reward: np.ndarray, info: dict) -> None:
+        self.returns += reward
+        for name in self.terms:
+            self.term_sums[name] += info["reward_terms"][name]
+
+    def finish(self, ids: np.ndarray, info: dict, steps: np.ndarray, version: int) -> list[EpisodeSummary]:
+        done = []
+        for i in ids:
+            outcome = "success" if info["is_success"][i] else "collision" if info["collision"][i] else "timeout"
+            done.append(EpisodeSummary(
+                episode_return=float(self.returns[i]), length=int(steps[i]), outcome=outcome,
+                path_length=float(info["path_length"][i]),
+                reward_terms={name: float(self.term_sums[name][i]) for name in self.terms},
+                policy_version=version,
+            ))
+            self.returns[i] = 0.0
+            for name in self.terms:
+                self.term_sums[name][i] = 0.0
+        return done
+
+
+class Actor:
+    def __init__(self, cfg: ActorConfig, sink: TransitionSink, weights: WeightSource) -> None:
+        self.cfg = cfg
+        self.sink = sink
+        self.weights = weights
+        self.envs = NavVectorEnv(num_envs=cfg.num_envs, config=cfg.env)
+        self.rng = np.random.default_rng(cfg.seed + 7919)
+        self.policy: Policy | None = None
+        self.version = 0
+        self.env_steps = 0
+        self.episodes_done = 0
+        self._episodes = _Episodes(cfg.num_envs, self.envs.batch.reward_terms)
+        self._pending: list[tuple[np.ndarray, ...]] = []
+        self._obs: np.ndarray | None = None
+        self._rate_t0 = time.monotonic()
+        self._rate_steps = 0
+        self.env_steps_per_s = 0.0
+
+    def start(self) -> None:
+        msg = self.weights.fetch(self.cfg.weights_timeout_s)
+        if msg is None:
+            raise TimeoutError(f"{self.cfg.actor_id}: no learner answered with weights within {self.cfg.weights_timeout_s:.0f} s")
+        self.policy = Policy.from_weights(msg)
+        self.version = msg.version
+        self._obs, _ = self.envs.reset(seed=self.cfg.seed)
+        log.info("%s: weights version %d, %d envs on map %s, reward %s", self.cfg.actor_id, msg.version,
+                 self.cfg.num_envs, self.cfg.env.map, self.cfg.env.reward)
+
+    def _refresh_weights(self) -> None:
+        msg = self.weights.latest()
+        if msg is not None and msg.version >= self.version:
+            assert self.policy is not None
+            self.policy.load(msg)
+            self.version = msg.version
+
+    def step(self, credit_timeout: float | None = None) -> int:
+        """One env step of all robots (publishing when a frame is full); returns env steps done (0 if held back)."""
+        if self.policy is None or self._obs is None:
+            raise RuntimeError("Actor.start() must be called before step()")
+        if len(self._pending) + 1 >= self.cfg.steps_per_publish and not self.sink.wait_for_credit(credit_timeout):
+            return 0  # flow control: the learner asks actors to wait
+        self._refresh_weights()
+        obs = self._obs
+        k = self.cfg.num_envs
+        # version 0 = the learner has not learned yet: the warm-up uses uniform random actions
+        if self.version == 0:
+            actions = uniform_actions(k, ACT_DIM, self.rng)
+        else:
+            actions = self.policy.act(obs, "explore", self.rng)
+        next_obs, reward, terminated, truncated, info = self.envs.step(actions)
+        real_next = next_obs
+        done = terminated | truncated
+        if done.any():  # SAME_STEP autoreset: the real last observation is in final_obs
+            real_next = next_obs.copy()
+            real_next[done] = info["final_obs"][done]
+        self._pending.append((obs, actions, reward.astype(np.float32), real_next, terminated, truncated))
+        self._episodes.add(reward, info)
+        if done.any():
+            final = info["final_info"]
+            summaries = self._episodes.finish(np.flatnonzero(done), final, final["steps"], self.version)
+            self.episodes_done += len(summaries)
+            self.sink.publish_episodes(summaries)
+        self._obs = next_obs
+        self.env_steps += k
+        self._rate_steps += k
+        if len(self._pending) >= self.cfg.steps_per_publish:
+            self.flush()
+        now = time.monotonic()
+        if now - self._rate_t0 >= 2.0:
+            self.env_steps_per_s = self._rate_steps / (now - self._rate_t0)
+            self._rate_t0, self._rate_steps = now, 0
+        return k
+
+    def flush(self) -> None:
+        if not self._pending:
+            return
+        cols = list(zip(*self._pending))
+        batch = TransitionBatch(
+            obs=np.concatenate(cols[0]).astype(np.float32, copy=False).reshape(-1, OBS_DIM),
+            actions=np.concatenate(cols[1]).astype(np.float32, copy=False).reshape(-1, ACT_DIM),
+            rewards=np.concatenate(cols[2]),
+            next_obs=np.concatenate(cols[3]).astype(np.float32, copy=False).reshape(-1, OBS_DIM),
+            terminations=np.concatenate(cols[4]),
+            truncations=np.concatenate(cols[5]),
+        )
+        self._pending.clear()
+        self.sink.publish_transitions(batch, self.version)
+
+    def run(self, stop: threading.Event) -> None:
+        """Step until `stop` is set or the step budget is spent (blocking on flow control)."""
+        if self.policy is None:
+            self.start()
+        budget = self.cfg.max_env_steps
+        while not stop.is_set() and (budget is None or self.env_steps < budget):
+            self.step(credit_timeout=0.5)
+        self.flush()
+
+    def close(self) -> None:
+        self.envs.close()

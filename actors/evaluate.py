@@ -1,0 +1,177 @@
+"""Evaluation (paper §4.2, §5.2): the greedy policy from a checkpoint on a map's fixed start and goals.
+
+All episodes run at once in one `NavBatch` (K = number of episodes), so 64 episodes take
+seconds. Each robot keeps its own trajectory until it reaches its goal, collides or times out;
+finished robots are frozen. Writes `episodes.json` (every metric and the whole trajectory, so any
+tool can recompute them), `episodes.csv`, `summary.json` and `meta.json`.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from common.config import from_dict
+from common.maps import MapError, NavMap, load_map, sample_eval_protocol
+from common.metrics import episode_metrics, summarise
+from common.policy import Policy
+from common.sim import EnvConfig, NavBatch
+from common.types import WeightsMessage
+
+CSV_FIELDS = ("episode", "goal_x", "goal_y", "outcome", "steps", "time", "path_length", "lin_jerk", "ang_jerk", "return")
+
+
+class EvalError(ValueError):
+    """An evaluation that cannot run as asked: the message says why."""
+
+
+def load_policy(checkpoint_path: str | Path) -> tuple[Policy, dict[str, Any]]:
+    """The greedy policy stored in a learner checkpoint, and the checkpoint's run config."""
+    path = Path(checkpoint_path)
+    if path.is_dir():
+        path = path / "latest.pt"
+    if not path.is_file():
+        raise EvalError(f"{path}: no such checkpoint")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # a torn or foreign file
+        raise EvalError(f"{path}: not a readable checkpoint ({type(err).__name__}: {err})") from None
+    if not isinstance(ckpt, dict) or "policy" not in ckpt:
+        raise EvalError(f"{path}: not a zenav learner checkpoint (no 'policy' entry)")
+    entry = ckpt["policy"]
+    policy = Policy.from_weights(WeightsMessage(int(entry["version"]), entry["state"], dict(entry["meta"])))
+    config = dict(ckpt.get("config") or {})
+    config["algo"] = ckpt.get("algo", entry["meta"].get("algo"))
+    config["counters"] = ckpt.get("counters", {})
+    return policy, config
+
+
+def eval_env_config(run_config: dict[str, Any], map_name: str) -> EnvConfig:
+    """The training env settings with the evaluation map."""
+    env = from_dict(EnvConfig, dict(run_config.get("env") or {}), "checkpoint env config")
+    return dataclasses.replace(env, map=str(map_name))
+
+
+def protocol(nav_map: NavMap, episodes: int, seed: int, cfg: EnvConfig) -> tuple[tuple[float, float, float], np.ndarray, str]:
+    """The map's start and first `episodes` goals, or a seeded sample for a map that ships none."""
+    if nav_map.start is not None and nav_map.goals is not None:
+        if episodes > len(nav_map.goals):
+            raise EvalError(f"map {nav_map.name} ships {len(nav_map.goals)} goals; asked for {episodes} episodes")
+        start, goals, origin = nav_map.start, nav_map.goals[:episodes], "shipped with the map"
+    else:
+        start, goals = sample_eval_protocol(nav_map, episodes, seed, cfg.start_clearance, cfg.goal_clearance,
+                                            cfg.goal_min_distance)
+        origin = f"sampled with seed {seed}"
+    xs, ys = np.array([start[0]]), np.array([start[1]])
+    if not nav_map.is_clear(xs, ys, cfg.robot_radius)[0]:
+        raise EvalError(f"map {nav_map.source}: the start {start[:2]} is not in free space for a {cfg.robot_radius} m robot")
+    bad = ~nav_map.is_clear(goals[:, 0], goals[:, 1], 0.0)
+    if bad.any():
+        raise EvalError(f"map {nav_map.source}: goal {goals[bad][0].tolist()} is not in free space (the goal list does not match the map)")
+    return start, goals, origin
+
+
+def run_episodes(policy: Policy, cfg: EnvConfig, nav_map: NavMap, start, goals: np.ndarray, seed: int) -> list[dict[str, Any]]:
+    """Drive len(goals) robots from `start` to each goal with the greedy policy; one record per episode."""
+    n = len(goals)
+    obs_dim = cfg.num_sectors + 4
+    if policy.obs_dim != obs_dim:
+        raise EvalError(f"the checkpoint's policy takes {policy.obs_dim} observations; this env gives {obs_dim} "
+                        f"({cfg.num_sectors} sectors + 4): another observation layout")
+    batch = NavBatch(cfg, n, nav_map)
+    rng = np.random.default_rng(seed)
+    batch.reset(np.arange(n), rng, starts=np.tile(np.asarray(start, float), (n, 1)), goals=goals)
+    poses = [batch.pose.copy()]
+    commands, rewards, terms = [], [], []
+    outcome = np.array([""] * n, dtype=object)
+    length = np.zeros(n, dtype=np.int64)
+    running = np.ones(n, dtype=bool)
+    for t in range(cfg.max_steps):
+        actions = policy.act(batch.observations(), "greedy", rng)
+        actions[~running] = np.array([-1.0, 0.0], np.float32)  # finished robots stand still
+        reward, data = batch.step(actions, rng)
+        poses.append(batch.pose.copy())
+        commands.append(np.column_stack([batch.v, batch.w]))
+        rewards.append(reward)
+        terms.append({name: data[name] for name in batch.reward_terms})
+        ended = running & (data["reached"] | data["collided"])
+        outcome[ended & data["reached"]] = "success"
+        outcome[ended & ~data["reached"]] = "collision"
+        length[ended] = t + 1
+        running &= ~ended
+        if not running.any():
+            break
+    outcome[running] = "timeout"
+    length[running] = len(commands)
+    pose_arr, cmd_arr, rew_arr = np.stack(poses), np.stack(commands), np.stack(rewards)
+    records = []
+    for i in range(n):
+        steps = int(length[i])
+        traj = {"x": pose_arr[: steps + 1, i, 0], "y": pose_arr[: steps + 1, i, 1], "theta": pose_arr[: steps + 1, i, 2],
+                "v": cmd_arr[:steps, i, 0], "w": cmd_arr[:steps, i, 1]}
+        term_sums = {name: float(sum(step[name][i] for step in terms[:steps])) for name in batch.reward_terms}
+        rec = episode_metrics(traj, cfg.dt, str(outcome[i]), rewards=rew_arr[:steps, i], reward_terms=term_sums,
+                              goal=goals[i], start=start)
+        rec["episode"] = i
+        records.append(rec)
+    return records
+
+
+def evaluate(checkpoint: str | Path, map_name: str, episodes: int, out: str | Path, seed: int = 0) -> dict[str, Any]:
+    """`zenav eval`: run, write episodes.json/.csv, summary.json and meta.json; returns the summary."""
+    if episodes < 1:
+        raise EvalError(f"--episodes must be >= 1, got {episodes}")
+    policy, run_config = load_policy(checkpoint)
+    cfg = eval_env_config(run_config, map_name)
+    try:
+        nav_map = load_map(map_name)
+    except MapError as err:
+        raise EvalError(str(err)) from None
+    start, goals, origin = protocol(nav_map, episodes, seed, cfg)
+    t0 = time.perf_counter()
+    records = run_episodes(policy, cfg, nav_map, start, goals, seed)
+    wall = time.perf_counter() - t0
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarise(records)
+    summary["wall_s"] = wall
+    meta = {
+        "algo": run_config.get("algo"), "reward": cfg.reward, "map": str(map_name), "checkpoint": str(checkpoint),
+        "episodes": len(records), "seed": seed, "goals": origin, "start": list(start),
+        "policy_version": policy.version, "train_steps": run_config.get("counters", {}).get("env_steps"),
+        "env": dataclasses.asdict(cfg),
+    }
+    _write_json(out / "episodes.json", records)
+    _write_json(out / "summary.json", summary)
+    _write_json(out / "meta.json", meta)
+    with (out / "episodes.csv").open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(CSV_FIELDS)
+        for r in records:
+            writer.writerow([r["episode"], r["goal"][0], r["goal"][1], r["outcome"], r["steps"], r["time"],
+                             r["path_length"], r["lin_jerk"], r["ang_jerk"], r["return"]])
+    return summary
+
+
+def _write_json(path: Path, data: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1, allow_nan=False, default=_jsonable))
+    tmp.replace(path)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
