@@ -3,9 +3,11 @@ endpoints, a random free port), every wait bounded."""
 
 from __future__ import annotations
 
+import json
 import socket
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,6 +31,7 @@ from deploy.zenoh_transport import (  # noqa: E402
 
 pytestmark = pytest.mark.timeout(60)
 RUN = "ztest"
+CONFIGS = Path(__file__).resolve().parents[1] / "deploy" / "zenoh_configs"
 
 
 def free_port() -> int:
@@ -262,3 +265,57 @@ def test_close_does_not_hang() -> None:
         MembershipWatcher(session, RUN)
         StatusServer(session, RUN, dict)
     assert time.monotonic() - started < 10.0
+
+
+@pytest.mark.parametrize("name", ["peer", "client", "router", "secure-example"])
+def test_shipped_configs_parse(name: str) -> None:
+    path = CONFIGS / f"{name}.json5"
+    mode = {"peer": "peer", "client": "client"}.get(name, "router")
+    config = make_config(mode, config_file=path)
+    assert config.get_json("scouting/multicast/enabled") == "false"
+
+
+def test_secure_example_acl_over_tcp(tmp_path) -> None:
+    """The example's passwords and access control, with TLS swapped for tcp (no certificates here)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    credentials = tmp_path / "credentials.txt"
+    credentials.write_text("learner:lpw\nactor:apw\noperator:opw\n")
+    router_config = make_config("router", listen=[endpoint], config_file=CONFIGS / "secure-example.json5")
+    router_config.insert_json5("transport/link/protocols", '["tcp"]')
+    router_config.insert_json5("transport/link/tls", "{}")
+    router_config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(credentials)))
+
+    def client(user: str, password: str) -> zenoh.Config:
+        config = make_config("client", connect=[endpoint])
+        config.insert_json5("transport/auth/usrpwd", json.dumps({"user": user, "password": password}))
+        return config
+
+    with zenoh.open(router_config), zenoh.open(client("learner", "lpw")) as learner, \
+            zenoh.open(client("actor", "apw")) as actor, zenoh.open(client("operator", "opw")) as operator:
+        stream = ZenohTransitionStream(learner, RUN)
+        weights = ZenohWeightPublisher(learner, RUN)
+        status = StatusServer(learner, RUN, lambda: {"ok": True})
+        spy = learner.declare_subscriber(keys.weights(RUN), zenoh.handlers.FifoChannel(8))
+        weights.publish(make_weights(1))
+        sink = ZenohTransitionSink(actor, RUN, "a0")
+        source = ZenohWeightSource(actor, RUN)
+        try:
+            msg = source.fetch(timeout=5.0)  # actors may query weights
+            assert msg is not None and msg.version == 1
+            assert wait_for(lambda: bool(stream.drain() or sink.publish_transitions(make_batch(4), 1)), 5.0)
+            actor.put(keys.weights(RUN), b"forged weights")  # actors may not publish weights
+            operator_status = None
+            deadline = time.monotonic() + 5.0
+            while operator_status is None and time.monotonic() < deadline:
+                operator_status = query_status(operator, RUN, timeout=1.0)
+            assert operator_status == {"ok": True}  # operators may ask for the status
+            assert query_status(actor, RUN, timeout=0.5) is None  # actors may not
+            seen = []
+            while (sample := spy.handler.try_recv()) is not None:  # the learner's own publish arrives locally
+                seen.append(sample.payload.to_bytes())
+            assert b"forged weights" not in seen
+        finally:
+            for component in (sink, source, stream, weights, status):
+                component.close()
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(client("actor", "wrong password"))
