@@ -104,6 +104,7 @@ class InprocHub:
         return sink, InprocWeightSource(self)
 
     def learner_side(self) -> tuple[InprocTransitionStream, InprocWeightPublisher, InprocCreditPublisher]:
+        """The learner's three ends; call it once (two streams would split the frames between them)."""
         return InprocTransitionStream(self), InprocWeightPublisher(self), InprocCreditPublisher(self)
 
     # called by the sides
@@ -135,6 +136,7 @@ class InprocTransitionSink:
         self.actor_id = actor_id
         self.credit = CreditGate(actor_id, initial_credit)
         self._seq = {"transitions": 0, "episodes": 0}
+        self._send_lock = threading.Lock()  # sequence numbers go out in the order they were taken
         self._rate = _RateMeter()
         self._closed = threading.Event()
 
@@ -142,16 +144,18 @@ class InprocTransitionSink:
         return self.credit.wait(timeout)
 
     def publish_transitions(self, batch: TransitionBatch, policy_version: int) -> None:
-        rate = self._rate.add(len(batch))
-        frame = codec.encode_transitions(self.hub.run, self.actor_id, self._next("transitions"), policy_version, batch,
-                                         env_steps_per_s=rate)
-        self.credit.consume(len(batch))
-        self.hub._put_frame(self.actor_id, frame, self._closed)
+        with self._send_lock:
+            rate = self._rate.add(len(batch))
+            frame = codec.encode_transitions(self.hub.run, self.actor_id, self._next("transitions"), policy_version,
+                                             batch, env_steps_per_s=rate)
+            self.credit.consume(len(batch))
+            self.hub._put_frame(self.actor_id, frame, self._closed)
 
     def publish_episodes(self, episodes: list[EpisodeSummary]) -> None:
-        frame = codec.encode_episodes(self.hub.run, self.actor_id, self._next("episodes"), episodes,
-                                      env_steps_per_s=self._rate.rate)
-        self.hub._put_frame(self.actor_id, frame, self._closed)
+        with self._send_lock:
+            frame = codec.encode_episodes(self.hub.run, self.actor_id, self._next("episodes"), episodes,
+                                          env_steps_per_s=self._rate.rate)
+            self.hub._put_frame(self.actor_id, frame, self._closed)
 
     def _next(self, kind: str) -> int:
         seq = self._seq[kind]

@@ -135,6 +135,7 @@ class ZenohTransitionSink:
         self.actor_id = keys.validate_name(actor_id, "actor id")
         self.credit = CreditGate(actor_id, initial_credit)
         self._seq = {"transitions": 0, "episodes": 0}
+        self._send_lock = threading.Lock()  # sequence numbers go out in the order they were taken
         self._rate = _RateMeter()
         self._env_steps_per_s: float | None = None
         block = zenoh.CongestionControl.BLOCK
@@ -152,16 +153,18 @@ class ZenohTransitionSink:
         return self.credit.wait(timeout)
 
     def publish_transitions(self, batch: TransitionBatch, policy_version: int) -> None:
-        rate = self._rate.add(len(batch))
-        frame = codec.encode_transitions(self.run, self.actor_id, self._next("transitions"), policy_version, batch,
-                                         env_steps_per_s=self._env_steps_per_s or rate)
-        self.credit.consume(len(batch))
-        self._transitions.put(frame)
+        with self._send_lock:
+            rate = self._rate.add(len(batch))
+            frame = codec.encode_transitions(self.run, self.actor_id, self._next("transitions"), policy_version, batch,
+                                             env_steps_per_s=self._env_steps_per_s or rate)
+            self.credit.consume(len(batch))
+            self._transitions.put(frame)
 
     def publish_episodes(self, episodes: list[EpisodeSummary]) -> None:
-        frame = codec.encode_episodes(self.run, self.actor_id, self._next("episodes"), episodes,
-                                      env_steps_per_s=self._env_steps_per_s or self._rate.rate)
-        self._episodes.put(frame)
+        with self._send_lock:
+            frame = codec.encode_episodes(self.run, self.actor_id, self._next("episodes"), episodes,
+                                          env_steps_per_s=self._env_steps_per_s or self._rate.rate)
+            self._episodes.put(frame)
 
     @property
     def sent(self) -> int:
