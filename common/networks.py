@@ -35,15 +35,26 @@ def mlp(in_dim: int, hidden: Sequence[int], out_dim: int | None = None) -> nn.Se
     return nn.Sequential(*layers)
 
 
+def full_precision(layer: nn.Module, features: torch.Tensor) -> torch.Tensor:
+    """Apply an output layer in fp32 even under bf16 autocast.
+
+    Q-values of order 100 (goal reward 200) would be rounded to steps of about 0.5 in bf16, below
+    the TD errors being learned; the output layers are tiny, so fp32 there costs nothing.
+    """
+    with torch.autocast(features.device.type, enabled=False):
+        return layer(features.float())
+
+
 class DeterministicActor(nn.Module):
     """TD3/DDPG policy: obs -> hidden ReLU layers -> tanh action in [-1, 1]."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int]) -> None:
         super().__init__()
-        self.net = mlp(obs_dim, hidden, act_dim)
+        self.trunk = mlp(obs_dim, hidden)
+        self.fc_mu = nn.Linear(hidden[-1], act_dim)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.net(obs))
+        return torch.tanh(full_precision(self.fc_mu, self.trunk(obs)))
 
     def greedy(self, obs: torch.Tensor) -> torch.Tensor:
         return self.forward(obs)
@@ -61,15 +72,14 @@ class GaussianActor(nn.Module):
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and log-std of the pre-squash Gaussian, log-std smoothly bounded to [LOG_STD_MIN, LOG_STD_MAX]."""
         features = self.trunk(obs)
-        mean = self.fc_mean(features)
-        log_std = torch.tanh(self.fc_logstd(features))
+        mean = full_precision(self.fc_mean, features)
+        log_std = torch.tanh(full_precision(self.fc_logstd, features))
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (log_std + 1.0)
         return mean, log_std
 
     def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """A reparameterised squashed sample and its log-probability (B,), tanh-corrected."""
-        mean, log_std = self.forward(obs)
-        mean, log_std = mean.float(), log_std.float()  # the log-prob stays in fp32 under bf16 autocast
+        mean, log_std = self.forward(obs)  # fp32 even under bf16 autocast, as is the log-prob below
         noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
         return squash(mean, log_std, noise)
 
@@ -106,7 +116,7 @@ class FusedCritic(nn.Module):
             self.biases.append(nn.Parameter(torch.empty(n_critics, 1, d_out).uniform_(-bound, bound)))
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor, first_only: bool = False) -> torch.Tensor:
-        """Q-values (n_critics, B); with `first_only`, only critic 1's, as (1, B) (TD3's actor loss)."""
+        """Q-values (n_critics, B) in fp32; with `first_only`, only critic 1's, as (1, B) (TD3's actor loss)."""
         n = 1 if first_only else self.n_critics
         x = torch.cat([obs, actions], dim=-1)
         h = x.unsqueeze(0).expand(n, *x.shape)
@@ -114,9 +124,11 @@ class FusedCritic(nn.Module):
         for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
             if first_only:  # a slice only when needed: its backward costs a full-size zero fill
                 weight, bias = weight[:1], bias[:1]
-            h = torch.baddbmm(bias, h, weight)
             if i < last:
-                h = torch.relu(h)
+                h = torch.relu(torch.baddbmm(bias, h, weight))
+            else:  # the Q output in fp32 (see full_precision)
+                with torch.autocast(h.device.type, enabled=False):
+                    h = torch.baddbmm(bias, h.float(), weight)
         return h.squeeze(-1)
 
 

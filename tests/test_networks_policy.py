@@ -170,3 +170,17 @@ def test_uniform_warm_up_actions():
     assert actions.shape == (K, ACT_DIM) and actions.dtype == np.float32
     assert np.all(np.abs(actions) <= 1.0) and actions.min() < -0.9 and actions.max() > 0.9
     np.testing.assert_array_equal(actions, uniform_actions(K, ACT_DIM, np.random.default_rng(0)))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_bf16_autocast_keeps_outputs_in_fp32(algo):
+    """Q-values and action means leave their networks in fp32, so bf16 rounding never hits the TD error."""
+    critic, actor = build_critic(algo, OBS_DIM, ACT_DIM, HIDDEN), build_actor(algo, OBS_DIM, ACT_DIM, HIDDEN)
+    with torch.no_grad():
+        critic.biases[-1].fill_(150.0)  # Q of order 100: bf16 would round it to steps of 0.5
+    obs, actions = torch.randn(16, OBS_DIM), torch.rand(16, ACT_DIM) * 2 - 1
+    with torch.autocast("cpu", torch.bfloat16):
+        q_values, greedy = critic(obs, actions), actor.greedy(obs)
+    assert q_values.dtype == torch.float32 and greedy.dtype == torch.float32
+    torch.testing.assert_close(q_values, critic(obs, actions), atol=0.05, rtol=0)
+    assert not torch.all(torch.remainder(q_values, 0.125) == 0)  # not bf16-rounded values

@@ -1,0 +1,284 @@
+"""Learner benchmark (a command, never a timed test): gradient updates per second.
+
+For every algorithm at each profile (default: the paper's, batch 256 and [800, 600]), with each
+thread count and with bf16 autocast off and on, it times `Algorithm.update` on pre-generated
+numpy batches: a warm-up, then several timed windows, reporting the median window's rate.
+
+Also, when available:
+- replay buffer insert and sample rates (`learner.replay.ReplayBuffer`, written separately);
+- Stable-Baselines3's SAC / TD3 / DDPG `train()` at the same sizes on a prefilled buffer, side by
+  side, with the ratio ours / SB3 measured in the same run (SB3 is not a project dependency:
+  `pip install stable-baselines3` to get these rows; its time includes its own buffer sampling,
+  about 1% of an update at this size);
+- "lever" rows: the fused twin critic against two separate critics (forward + backward), and
+  fused against foreach Adam, so the speed levers stay measured.
+
+`run(json_out=True)` prints a JSON list; otherwise a rich table. `zenav bench learner` calls it.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from common.networks import FusedCritic, mlp
+from common.types import ACT_DIM, OBS_DIM, ReplaySample, TransitionBatch
+from learner.algorithms import make_algorithm
+from learner.config import ALGOS, algo_config
+
+WINDOWS = 5
+"""Timed windows per measurement; the median window is reported."""
+WARMUP_FRACTION = 0.2
+"""Share of the time budget spent warming up (allocator, MKL/oneDNN kernel selection)."""
+BATCHES = 8
+"""Distinct pre-generated batches cycled through the updates."""
+
+
+def _random_batch(rng: np.random.Generator, size: int) -> ReplaySample:
+    return ReplaySample(
+        obs=rng.uniform(-1, 1, (size, OBS_DIM)).astype(np.float32),
+        actions=rng.uniform(-1, 1, (size, ACT_DIM)).astype(np.float32),
+        rewards=rng.normal(0, 1, size).astype(np.float32),
+        next_obs=rng.uniform(-1, 1, (size, OBS_DIM)).astype(np.float32),
+        terminations=(rng.random(size) < 0.05).astype(np.float32),
+    )
+
+
+def _rate(step: Callable[[], int], seconds: float) -> tuple[float, list[float]]:
+    """Median rate (items/s) over WINDOWS windows of seconds/WINDOWS each, after a warm-up."""
+    deadline = time.perf_counter() + seconds * WARMUP_FRACTION
+    step()
+    while time.perf_counter() < deadline:
+        step()
+    window = seconds * (1.0 - WARMUP_FRACTION) / WINDOWS
+    rates = []
+    for _ in range(WINDOWS):
+        items, start = 0, time.perf_counter()
+        while True:
+            items += step()
+            elapsed = time.perf_counter() - start
+            if elapsed >= window:
+                break
+        rates.append(items / elapsed)
+    return statistics.median(rates), rates
+
+
+def _bench_ours(algo: str, profile: str, bf16: bool, seconds: float) -> dict[str, Any]:
+    cfg = algo_config(algo, profile, bf16=bf16)
+    algorithm = make_algorithm(cfg)
+    rng = np.random.default_rng(0)
+    batches = [_random_batch(rng, cfg.batch_size) for _ in range(BATCHES)]  # type: ignore[arg-type]
+    counter = [0]
+
+    def step() -> int:
+        algorithm.update(batches[counter[0] % BATCHES])
+        counter[0] += 1
+        return 1
+
+    rate, windows = _rate(step, seconds)
+    return {"impl": "zenav", "algo": algo, "profile": profile, "bf16": bf16, "batch_size": cfg.batch_size,
+            "hidden": list(cfg.hidden), "updates_per_s": rate, "ms_per_update": 1e3 / rate,  # type: ignore[arg-type]
+            "windows": windows}
+
+
+def _bench_sb3(algo: str, profile: str, seconds: float) -> dict[str, Any]:
+    import gymnasium as gym  # noqa: PLC0415
+    import stable_baselines3 as sb3  # noqa: PLC0415
+    from stable_baselines3.common.logger import configure  # noqa: PLC0415
+
+    cfg = algo_config(algo, profile)
+    hidden = list(cfg.hidden)  # type: ignore[arg-type]
+
+    class DummyEnv(gym.Env):
+        observation_space = gym.spaces.Box(-1.0, 1.0, (OBS_DIM,), np.float32)
+        action_space = gym.spaces.Box(-1.0, 1.0, (ACT_DIM,), np.float32)
+
+        def reset(self, *, seed=None, options=None):  # noqa: ANN001, ANN202
+            super().reset(seed=seed)
+            return np.zeros(OBS_DIM, np.float32), {}
+
+        def step(self, action):  # noqa: ANN001, ANN202
+            return np.zeros(OBS_DIM, np.float32), 0.0, False, False, {}
+
+    common = {"buffer_size": 20_000, "batch_size": cfg.batch_size, "gamma": cfg.gamma, "tau": cfg.tau,
+              "learning_starts": 0, "device": "cpu", "seed": 0, "verbose": 0}
+    if algo == "sac":
+        model = sb3.SAC("MlpPolicy", DummyEnv(), learning_rate=cfg.actor_lr, target_entropy=cfg.target_entropy,
+                        policy_kwargs={"net_arch": {"pi": hidden, "qf": hidden}}, **common)
+    else:
+        kind = sb3.TD3 if algo == "td3" else sb3.DDPG
+        model = kind("MlpPolicy", DummyEnv(), learning_rate=cfg.critic_lr,
+                     policy_kwargs={"net_arch": {"pi": hidden, "qf": hidden}}, **common)
+    model.set_logger(configure(None, [""]))
+    buffer = model.replay_buffer
+    rng = np.random.default_rng(0)
+    size = buffer.buffer_size
+    buffer.observations[:] = rng.uniform(-1, 1, buffer.observations.shape)
+    buffer.next_observations[:] = rng.uniform(-1, 1, buffer.next_observations.shape)
+    buffer.actions[:] = rng.uniform(-1, 1, buffer.actions.shape)
+    buffer.rewards[:] = rng.normal(0, 1, buffer.rewards.shape)
+    buffer.dones[:] = rng.random(buffer.dones.shape) < 0.05
+    buffer.full, buffer.pos = True, 0
+    steps_per_call = 4
+
+    def step() -> int:
+        model.train(gradient_steps=steps_per_call, batch_size=cfg.batch_size)
+        return steps_per_call
+
+    rate, windows = _rate(step, seconds)
+    assert size > cfg.batch_size  # type: ignore[operator]
+    return {"impl": "sb3", "algo": algo, "profile": profile, "bf16": False, "batch_size": cfg.batch_size,
+            "hidden": hidden, "updates_per_s": rate, "ms_per_update": 1e3 / rate, "windows": windows}
+
+
+def _bench_replay(seconds: float) -> list[dict[str, Any]]:
+    from learner.replay import ReplayBuffer  # noqa: PLC0415
+
+    capacity, insert_size, sample_size = 1_000_000, 64, 256
+    buffer = ReplayBuffer(capacity, OBS_DIM, ACT_DIM)
+    rng = np.random.default_rng(0)
+    chunk = TransitionBatch(
+        obs=rng.uniform(-1, 1, (insert_size, OBS_DIM)).astype(np.float32),
+        actions=rng.uniform(-1, 1, (insert_size, ACT_DIM)).astype(np.float32),
+        rewards=rng.normal(0, 1, insert_size).astype(np.float32),
+        next_obs=rng.uniform(-1, 1, (insert_size, OBS_DIM)).astype(np.float32),
+        terminations=np.zeros(insert_size, bool), truncations=np.zeros(insert_size, bool))
+
+    def insert() -> int:
+        buffer.add(chunk)
+        return insert_size
+
+    def sample() -> int:
+        buffer.sample(sample_size)
+        return 1
+
+    insert_rate, _ = _rate(insert, seconds / 2)
+    sample_rate, _ = _rate(sample, seconds / 2)
+    return [{"impl": "replay", "op": "insert", "chunk": insert_size, "transitions_per_s": insert_rate},
+            {"impl": "replay", "op": "sample", "batch_size": sample_size, "samples_per_s": sample_rate,
+             "transitions_per_s": sample_rate * sample_size}]
+
+
+def _bench_levers(profile: str, seconds: float) -> list[dict[str, Any]]:
+    """Fused vs separate twin critics (forward + backward), fused vs foreach Adam, fp32 and bf16."""
+    cfg = algo_config("td3", profile)
+    hidden, size = tuple(cfg.hidden), int(cfg.batch_size)  # type: ignore[arg-type]
+    obs, actions = torch.rand(size, OBS_DIM), torch.rand(size, ACT_DIM)
+    fused = FusedCritic(OBS_DIM, ACT_DIM, hidden, 2)
+    separate = [mlp(OBS_DIM + ACT_DIM, hidden, 1) for _ in range(2)]
+    records = []
+
+    def critics(forward: Callable[[], torch.Tensor], bf16: bool) -> Callable[[], int]:
+        def step() -> int:
+            with torch.autocast("cpu", torch.bfloat16, enabled=bf16):
+                values = forward()
+            values.float().pow(2).mean().backward()
+            return 1
+        return step
+
+    def forward_separate() -> torch.Tensor:
+        x = torch.cat([obs, actions], -1)
+        return torch.stack([critic(x).squeeze(-1) for critic in separate])
+
+    for bf16 in (False, True):
+        for name, forward in (("critic_fused", lambda: fused(obs, actions)), ("critic_separate", forward_separate)):
+            rate, _ = _rate(critics(forward, bf16), seconds)
+            records.append({"impl": "lever", "lever": name, "profile": profile, "bf16": bf16, "per_s": rate})
+    for kind in ("fused", "foreach"):
+        params = list(fused.parameters()) + [p for critic in separate for p in critic.parameters()]
+        for p in params:
+            p.grad = torch.randn_like(p)
+        optimizer = torch.optim.Adam(params, lr=1e-4, **{kind: True})
+
+        def adam_step() -> int:
+            optimizer.step()
+            return 1
+
+        rate, _ = _rate(adam_step, seconds)
+        records.append({"impl": "lever", "lever": f"adam_{kind}", "profile": profile, "bf16": False, "per_s": rate})
+    return records
+
+
+def run(json_out: bool, seconds: float = 2.0, threads: Sequence[int] = (1, 2), profiles: Sequence[str] = ("paper",),
+        algos: Sequence[str] = ALGOS, sb3: bool = True, levers: bool = True) -> list[dict[str, Any]]:
+    """Measure, print (JSON list or a rich table) and return the records.
+
+    `seconds` is the budget per measurement (warm-up plus WINDOWS windows).
+    """
+    notes: list[str] = []
+    have_sb3 = False
+    if sb3:
+        try:
+            import stable_baselines3  # noqa: F401, PLC0415
+
+            have_sb3 = True
+        except ImportError:
+            notes.append("stable-baselines3 not installed: no side-by-side rows (pip install stable-baselines3)")
+    torch_threads = torch.get_num_threads()
+    records: list[dict[str, Any]] = []
+    try:
+        for profile in profiles:
+            for n_threads in threads:
+                torch.set_num_threads(n_threads)
+                for algo in algos:
+                    group = [_bench_ours(algo, profile, bf16, seconds) for bf16 in (False, True)]
+                    if have_sb3:
+                        reference = _bench_sb3(algo, profile, seconds)
+                        for record in group:
+                            record["vs_sb3"] = record["updates_per_s"] / reference["updates_per_s"]
+                        group.append(reference)
+                    for record in group:
+                        record.update(bench="learner", threads=n_threads)
+                    records += group
+                if levers:
+                    records += [{**r, "bench": "learner", "threads": n_threads} for r in _bench_levers(profile, seconds / 2)]
+        torch.set_num_threads(1)
+        try:
+            records += [{**r, "bench": "learner", "threads": 1} for r in _bench_replay(seconds)]
+        except ImportError:
+            notes.append("learner/replay.py not present: replay insert/sample rates skipped")
+    finally:
+        torch.set_num_threads(torch_threads)
+    if json_out:
+        print(json.dumps(records, indent=1))
+    else:
+        _print_table(records, notes)
+    return records
+
+
+def _print_table(records: list[dict[str, Any]], notes: list[str]) -> None:
+    from rich.console import Console  # noqa: PLC0415
+    from rich.table import Table  # noqa: PLC0415
+
+    console = Console()
+    table = Table(title="learner: gradient updates/s (median window)")
+    for column in ("impl", "algo", "profile", "threads", "bf16", "updates/s", "ms/update", "vs SB3"):
+        table.add_column(column, justify="right" if column in ("updates/s", "ms/update", "vs SB3", "threads") else "left")
+    for r in (r for r in records if r["impl"] in ("zenav", "sb3")):
+        table.add_row(r["impl"], r["algo"], r["profile"], str(r["threads"]), "on" if r["bf16"] else "off",
+                      f"{r['updates_per_s']:.1f}", f"{r['ms_per_update']:.1f}",
+                      f"{r['vs_sb3']:.2f}x" if "vs_sb3" in r else "")
+    console.print(table)
+    lever_rows = [r for r in records if r["impl"] == "lever"]
+    if lever_rows:
+        levers = Table(title="speed levers (calls/s)")
+        for column in ("lever", "profile", "threads", "bf16", "per s"):
+            levers.add_column(column)
+        for r in lever_rows:
+            levers.add_row(r["lever"], r["profile"], str(r["threads"]), "on" if r["bf16"] else "off", f"{r['per_s']:.1f}")
+        console.print(levers)
+    for r in (r for r in records if r["impl"] == "replay"):
+        detail = f"{r['samples_per_s']:.0f} batches of {r['batch_size']}/s, " if r["op"] == "sample" else f"chunks of {r['chunk']}, "
+        console.print(f"replay {r['op']}: {detail}{r['transitions_per_s']:.3g} transitions/s")
+    for note in notes:
+        console.print(f"[yellow]note:[/yellow] {note}")
+
+
+if __name__ == "__main__":
+    run(json_out=False)
