@@ -421,7 +421,7 @@ class IngestStats:
         if frame.meta["env_steps_per_s"] is not None:
             stats.env_steps_per_s = float(frame.meta["env_steps_per_s"])
         if frame.kind == "transitions":
-            stats.transitions += len(frame.payload)  # type: ignore[arg-type]
+            stats.transitions += frame.payload.size  # type: ignore[union-attr]
             stats.policy_version = frame.policy_version
         elif frame.kind == "episodes":
             stats.episodes += len(frame.payload)  # type: ignore[arg-type]

@@ -27,7 +27,9 @@ class TransitionBatch(NamedTuple):
     terminations: np.ndarray  # (N,) bool: goal or collision
     truncations: np.ndarray  # (N,) bool: step limit
 
-    def __len__(self) -> int:  # type: ignore[override]
+    @property
+    def size(self) -> int:
+        """Number of transitions (`len()` stays the NamedTuple's field count, so `_replace` works)."""
         return int(self.rewards.shape[0])
 
 

@@ -135,7 +135,7 @@ def measure(actors: int, seconds: float = 3.0, batch_size: int = 128, weight_rou
                     now = time.perf_counter()
                     first = first if first is not None else now
                     last = now
-                    received += sum(len(item) for _, _, item in items)
+                    received += sum(item.size for _, _, item in items)
                 while True:
                     try:
                         tag, actor_id, value = results.get_nowait()

@@ -145,10 +145,10 @@ class InprocTransitionSink:
 
     def publish_transitions(self, batch: TransitionBatch, policy_version: int) -> None:
         with self._send_lock:
-            rate = self._rate.add(len(batch))
+            rate = self._rate.add(batch.size)
             frame = codec.encode_transitions(self.hub.run, self.actor_id, self._next("transitions"), policy_version,
                                              batch, env_steps_per_s=rate)
-            self.credit.consume(len(batch))
+            self.credit.consume(batch.size)
             self.hub._put_frame(self.actor_id, frame, self._closed)
 
     def publish_episodes(self, episodes: list[EpisodeSummary]) -> None:

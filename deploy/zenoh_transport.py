@@ -154,10 +154,10 @@ class ZenohTransitionSink:
 
     def publish_transitions(self, batch: TransitionBatch, policy_version: int) -> None:
         with self._send_lock:
-            rate = self._rate.add(len(batch))
+            rate = self._rate.add(batch.size)
             frame = codec.encode_transitions(self.run, self.actor_id, self._next("transitions"), policy_version, batch,
                                              env_steps_per_s=self._env_steps_per_s or rate)
-            self.credit.consume(len(batch))
+            self.credit.consume(batch.size)
             self._transitions.put(frame)
 
     def publish_episodes(self, episodes: list[EpisodeSummary]) -> None:

@@ -54,7 +54,7 @@ class ReplayBuffer:
         return sum(getattr(self, name).nbytes for name in _FIELDS)
 
     def _validate(self, batch: TransitionBatch) -> int:
-        n = len(batch)
+        n = batch.size
         expected = {
             "obs": (n, self.obs_dim),
             "actions": (n, self.act_dim),

@@ -122,6 +122,7 @@ class Learner:
         logger: MetricsLogger | None,
         run_dir: str | Path,
         clock: Callable[[], float] = time.monotonic,
+        run_config: dict[str, Any] | None = None,
     ) -> None:
         self.algo_cfg = algo_cfg
         self.cfg = service_cfg
@@ -133,6 +134,8 @@ class Learner:
         self.logger = logger
         self.run_dir = Path(run_dir)
         self.clock = clock
+        self.run_config = dict(run_config or {})
+        """Stored in every checkpoint beside the learner's own settings (the env settings, for evaluation)."""
 
         self.batch_size = int(algo_cfg.batch_size)
         self.samples_per_insert = float(service_cfg.samples_per_insert or self.batch_size)
@@ -232,7 +235,7 @@ class Learner:
     def _ingest(self, sender: str, policy_version: int, payload: Any) -> None:
         stats = self.senders.setdefault(sender, SenderStats())
         if isinstance(payload, TransitionBatch):
-            rows = len(payload)
+            rows = payload.size
             stats.received += rows
             self._credit_received[sender] = self._credit_received.get(sender, 0) + rows
             stats.batches += 1
@@ -422,7 +425,7 @@ class Learner:
     def checkpoint(self) -> Path | None:
         """Write run_dir/latest.pt (atomically); a refused or failed write is logged and the old file kept."""
         self._last_checkpoint_t = self.clock()
-        config = {"algo": dataclasses.asdict(self.algo_cfg), "service": dataclasses.asdict(self.cfg)}
+        config = {**self.run_config, "algo": dataclasses.asdict(self.algo_cfg), "service": dataclasses.asdict(self.cfg)}
         try:
             path = save_checkpoint(
                 self.run_dir / LATEST,

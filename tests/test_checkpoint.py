@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from common.types import TransitionBatch
+from common.types import TransitionBatch, WeightsMessage
 from learner import checkpoint as ckpt
 from learner.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
 from learner.replay import ReplayBuffer
@@ -36,6 +36,10 @@ class FakeAlgorithm:
 
     def state_dict(self) -> dict:
         return {"net": self.net.state_dict(), "num_updates": self.num_updates, "config": dataclasses.asdict(self.config)}
+
+    def weights_message(self, version: int) -> WeightsMessage:
+        state = {k: v.detach().numpy().copy() for k, v in self.net.state_dict().items()}
+        return WeightsMessage(version, state, {"algo": self.name, "obs_dim": 3, "act_dim": 2, "hidden": list(self.config.hidden)})
 
     def load_state_dict(self, state: dict) -> None:
         if state["config"]["hidden"] != self.config.hidden:

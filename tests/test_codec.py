@@ -66,7 +66,7 @@ def test_transitions_round_trip() -> None:
     batch = make_batch(32, seed=3)
     frame = decode(codec.encode_transitions(RUN, "a0", 7, 11, batch, extra={"note": "x"}, env_steps_per_s=99.0), RUN)
     assert (frame.kind, frame.run, frame.sender, frame.seq, frame.policy_version) == ("transitions", RUN, "a0", 7, 11)
-    assert isinstance(frame.payload, TransitionBatch) and len(frame.payload) == 32
+    assert isinstance(frame.payload, TransitionBatch) and frame.payload.size == 32
     for got, want in zip(frame.payload, batch):
         np.testing.assert_array_equal(got, want)
         assert got.dtype == want.dtype
@@ -223,7 +223,7 @@ def test_bit_flips(kind: str, data) -> None:
     if result is not None:  # a flip that still decodes must still satisfy every invariant
         assert result.run == RUN and result.seq >= 0
         if isinstance(result.payload, TransitionBatch):
-            n = len(result.payload)
+            n = result.payload.size
             assert result.payload.obs.shape == (n, OBS_DIM) and result.payload.actions.shape == (n, ACT_DIM)
             assert all(np.isfinite(arr).all() for arr in result.payload[:4])
 

@@ -34,7 +34,7 @@ LISTENER = textwrap.dedent(f"""
         print("ready", flush=True)
         received, deadline = 0, time.monotonic() + 60
         while received < {BATCHES * BATCH_SIZE} and time.monotonic() < deadline:
-            received += sum(len(item) for _, _, item in stream.drain(timeout=0.2))
+            received += sum(item.size for _, _, item in stream.drain(timeout=0.2))
         print(json.dumps({{"received": received, "counters": stream.counters()}}), flush=True)
         stream.close()
 """)

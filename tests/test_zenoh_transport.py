@@ -137,7 +137,7 @@ def test_garbage_and_foreign_frames_are_counted_not_delivered(sessions) -> None:
         items = collect(stream, lambda got: len(got) >= 1)
         time.sleep(0.2)
         items.extend(stream.drain())
-        assert len(items) == 1 and len(items[0][2]) == 4
+        assert len(items) == 1 and items[0][2].size == 4
         bad = stream.counters()["evil"]["frames_bad"]
         assert bad == {codec.NOT_MSGPACK: 1, codec.WRONG_RUN: 1, codec.SENDER_MISMATCH: 1}
         assert stream.counters()["evil"]["frames_ok"] == 1
