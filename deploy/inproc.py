@@ -55,11 +55,21 @@ class CreditGate:
         self.sent = 0
         self._cond = threading.Condition()
         self._closed = False
+        self._epoch: object = None
 
-    def update(self, credits: dict[str, int]) -> None:
-        if self.actor_id not in credits:
-            return  # actors not named keep their last allowance
+    def update(self, credits: dict[str, int], epoch: object = None) -> None:
+        """Take new allowances; `epoch` names the learner process that sent them.
+
+        Allowances count what *that* learner received, so when a different learner process takes
+        over (a restart or `--resume`), this actor's sent count starts again from zero.
+        """
         with self._cond:
+            if epoch is not None and epoch != self._epoch:
+                if self._epoch is not None:
+                    self.sent = 0
+                self._epoch = epoch
+            if self.actor_id not in credits:
+                return  # actors not named keep their last allowance
             self.allowed = credits[self.actor_id]
             self._cond.notify_all()
 

@@ -186,7 +186,8 @@ class ZenohTransitionSink:
                 self._warned.add(err.problem)
                 log.warning("actor %s: ignoring bad credits frame (%s)", self.actor_id, err)
             return
-        self.credit.update(frame.payload)  # type: ignore[arg-type]
+        epoch = (frame.meta.get("host"), frame.meta.get("pid"), frame.sender)
+        self.credit.update(frame.payload, epoch)  # type: ignore[arg-type]
 
     def close(self) -> None:
         self.credit.close()

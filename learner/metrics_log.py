@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ class MetricsLogger:
         self.path = self.run_dir / JSONL
         self._jsonl = self.path.open("a", encoding="utf-8", buffering=1)  # line-buffered: a crash loses at most a line
         self._writer = None
+        self._lock = threading.Lock()  # the learner loop and the evaluation thread both log
         if tensorboard:
             try:
                 from torch.utils.tensorboard import SummaryWriter
@@ -37,7 +39,11 @@ class MetricsLogger:
                 log.warning("TensorBoard logging off: %s", err)
 
     def log(self, step: int, **scalars: Any) -> None:
-        """Log scalars at `step`; tags may contain '/' (e.g. `train/qf1_loss`)."""
+        """Log scalars at `step`; tags may contain '/' (e.g. `train/qf1_loss`). Thread-safe."""
+        with self._lock:
+            self._log(step, scalars)
+
+    def _log(self, step: int, scalars: dict[str, Any]) -> None:
         if self._jsonl.closed:
             return
         record: dict[str, Any] = {"step": int(step), "time": time.time()}
@@ -62,11 +68,12 @@ class MetricsLogger:
             self._writer.flush()
 
     def close(self) -> None:
-        if not self._jsonl.closed:
-            self._jsonl.close()
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
+        with self._lock:
+            if not self._jsonl.closed:
+                self._jsonl.close()
+            if self._writer is not None:
+                self._writer.close()
+                self._writer = None
 
     def __enter__(self) -> MetricsLogger:
         return self

@@ -126,3 +126,17 @@ def test_full_queue_blocks_the_actor_until_drained() -> None:
 def test_bad_actor_id() -> None:
     with pytest.raises(ValueError):
         InprocHub("r").actor_side("a/0")
+
+
+def test_credit_gate_rebases_when_another_learner_takes_over():
+    from deploy.inproc import CreditGate
+
+    gate = CreditGate("a0", initial_credit=None)
+    gate.update({"a0": 100}, epoch=("host", 1))
+    gate.consume(100)
+    assert not gate.wait(timeout=0.01)  # used up its allowance
+    gate.update({"a0": 10}, epoch=("host", 2))  # a resumed learner has received nothing from us yet
+    assert gate.sent == 0 and gate.wait(timeout=0.01)
+    gate.update({"a0": 10}, epoch=("host", 2))
+    gate.consume(10)
+    assert not gate.wait(timeout=0.01)  # same learner: no rebase
