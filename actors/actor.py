@@ -13,10 +13,11 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
+from common.config import from_dict
 from common.env import NavVectorEnv
 from common.policy import Policy, uniform_actions
 from common.sim import EnvConfig
@@ -39,7 +40,8 @@ class ActorConfig:
     """How long `start` waits for a learner to answer with weights."""
     max_env_steps: int | None = None
     """Stop after this many env steps of this actor (None: until stopped)."""
-    env: EnvConfig = field(default_factory=EnvConfig)
+    env: EnvConfig | None = None
+    """The env settings; None: take them from the learner's weights (meta "env"), so a remote actor needs no config."""
 
 
 class _Episodes:
@@ -76,13 +78,13 @@ class Actor:
         self.cfg = cfg
         self.sink = sink
         self.weights = weights
-        self.envs = NavVectorEnv(num_envs=cfg.num_envs, config=cfg.env)
+        self.envs: NavVectorEnv | None = None
         self.rng = np.random.default_rng(cfg.seed + 7919)
         self.policy: Policy | None = None
         self.version = 0
         self.env_steps = 0
         self.episodes_done = 0
-        self._episodes = _Episodes(cfg.num_envs, self.envs.batch.reward_terms)
+        self._episodes: _Episodes | None = None
         self._pending: list[tuple[np.ndarray, ...]] = []
         self._obs: np.ndarray | None = None
         self._rate_t0 = time.monotonic()
@@ -95,9 +97,17 @@ class Actor:
             raise TimeoutError(f"{self.cfg.actor_id}: no learner answered with weights within {self.cfg.weights_timeout_s:.0f} s")
         self.policy = Policy.from_weights(msg)
         self.version = msg.version
+        env_cfg = self.cfg.env
+        if env_cfg is None:
+            if "env" not in msg.meta:
+                raise ValueError(f"{self.cfg.actor_id}: no env settings given and the learner's weights carry none")
+            env_cfg = from_dict(EnvConfig, dict(msg.meta["env"]), "learner's env settings")
+        self.env_cfg = env_cfg
+        self.envs = NavVectorEnv(num_envs=self.cfg.num_envs, config=env_cfg)
+        self._episodes = _Episodes(self.cfg.num_envs, self.envs.batch.reward_terms)
         self._obs, _ = self.envs.reset(seed=self.cfg.seed)
         log.info("%s: weights version %d, %d envs on map %s, reward %s", self.cfg.actor_id, msg.version,
-                 self.cfg.num_envs, self.cfg.env.map, self.cfg.env.reward)
+                 self.cfg.num_envs, env_cfg.map, env_cfg.reward)
 
     def _refresh_weights(self) -> None:
         msg = self.weights.latest()
@@ -108,7 +118,7 @@ class Actor:
 
     def step(self, credit_timeout: float | None = None) -> int:
         """One env step of all robots (publishing when a frame is full); returns env steps done (0 if held back)."""
-        if self.policy is None or self._obs is None:
+        if self.policy is None or self._obs is None or self.envs is None or self._episodes is None:
             raise RuntimeError("Actor.start() must be called before step()")
         if len(self._pending) + 1 >= self.cfg.steps_per_publish and not self.sink.wait_for_credit(credit_timeout):
             return 0  # flow control: the learner asks actors to wait
@@ -169,4 +179,5 @@ class Actor:
         self.flush()
 
     def close(self) -> None:
-        self.envs.close()
+        if self.envs is not None:
+            self.envs.close()

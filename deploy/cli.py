@@ -1,2 +1,332 @@
-def main() -> None:
-    raise SystemExit("zenav: under construction")
+"""The `zenav` command line (the names are a contract: DESIGN.md, "The command line")."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+from common.config import ConfigError
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+
+
+def _run_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE.toml", help="settings file ([run], [env], [algo], [learner], [actor] tables)")
+    p.add_argument("--run", dest="name", help="run name, the Zenoh key prefix (default: zenav)")
+    p.add_argument("--algo", choices=["sac", "td3", "ddpg"], help="learning algorithm (default: sac)")
+    p.add_argument("--reward", choices=["sparse", "slam", "dense"], help="reward function (default: dense)")
+    p.add_argument("--profile", choices=["paper", "small"], help="network/batch profile (default: small; paper = Table 1)")
+    p.add_argument("--map", help="training map: train|sparse|cluttered|empty or a map YAML (default: train)")
+    p.add_argument("--eval-map", dest="eval_map", help="unseen map for the greedy learning curve (default: sparse)")
+    p.add_argument("--eval-every", dest="eval_every_steps", type=int, help="env steps between greedy evaluations (0: off)")
+    p.add_argument("--steps", type=int, help="budget in env steps")
+    p.add_argument("--minutes", type=float, help="budget in wall-clock minutes (default budget: 10 minutes)")
+    p.add_argument("--seed", type=int, help="random seed (default: 0)")
+    p.add_argument("--run-dir", dest="run_dir", help="run directory (default: runs/<run>-<algo>-<reward>-<time>)")
+    p.add_argument("--device", choices=["cpu", "cuda"], help="learner device (default: cpu)")
+    p.add_argument("--bf16", action="store_true", default=None, help="bf16 autocast for the learner's matmuls")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="zenav", description="Distributed deep-RL robot navigation over Zenoh.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("train", help="learner + actors on this machine (the main job)",
+                       description="Train a navigation policy: one learner and N actor processes over Zenoh on loopback "
+                                   "(or, with --transport inproc, both in this process).")
+    _run_flags(p)
+    p.add_argument("--actors", type=int, help="actor processes (default: one per free core, at least one)")
+    p.add_argument("--envs-per-actor", dest="envs_per_actor", type=int, help="robots per actor (default: 16)")
+    p.add_argument("--two-core", dest="two_core", action="store_true", default=None,
+                   help="local two-core mode: one learner + one actor, one thread each, small profile")
+    p.add_argument("--transport", choices=["zenoh", "inproc"], default="zenoh",
+                   help="zenoh: separate processes (default); inproc: actor and learner in one process")
+    p.add_argument("--listen", help=f"learner endpoint (default: {DEFAULT_LISTEN})")
+    p.add_argument("--zenoh-config", dest="zenoh_config", metavar="FILE.json5", help="Zenoh config file for every process")
+    p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="log lines instead of a live bar")
+
+    p = sub.add_parser("learner", help="one learner process (for multi-host runs)")
+    _run_flags(p)
+    p.add_argument("--listen", action="append", help=f"endpoint to listen on (repeatable; default {DEFAULT_LISTEN}; "
+                                                      "tcp/0.0.0.0:7447 for other machines)")
+    p.add_argument("--connect", action="append", default=[], help="router endpoint to connect to (repeatable)")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its latest.pt")
+    p.add_argument("--zenoh-config", dest="zenoh_config", metavar="FILE.json5")
+    p.add_argument("--two-core", dest="two_core", action="store_true", default=None, help="one torch thread")
+
+    p = sub.add_parser("actor", help="one actor process (for multi-host runs)")
+    p.add_argument("--connect", action="append", help=f"learner or router endpoint (repeatable; default {DEFAULT_LISTEN})")
+    p.add_argument("--run", dest="name", default="zenav", help="run name (default: zenav)")
+    p.add_argument("--id", dest="actor_id", help="actor id, unique in the run (default: actor-<host>-<pid>)")
+    p.add_argument("--envs", type=int, default=16, help="robots stepped together (default: 16)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps-per-publish", dest="steps_per_publish", type=int, default=4, help="env steps per frame")
+    p.add_argument("--zenoh-config", dest="zenoh_config", metavar="FILE.json5")
+    p.add_argument("--wait", type=float, default=600.0, help="seconds to wait for a learner (default: 600)")
+
+    p = sub.add_parser("router", help="a Zenoh router for multi-host runs")
+    p.add_argument("--listen", action="append", help="endpoint (repeatable; default tcp/0.0.0.0:7447)")
+    p.add_argument("--zenoh-config", dest="zenoh_config", metavar="FILE.json5")
+
+    p = sub.add_parser("status", help="ask a running learner for its status")
+    p.add_argument("--connect", action="append", help=f"learner or router endpoint (default: {DEFAULT_LISTEN})")
+    p.add_argument("--run", dest="name", default="zenav", help="run name (default: zenav)")
+    p.add_argument("--json", action="store_true", help="print the whole status as JSON")
+    p.add_argument("--timeout", type=float, default=3.0)
+    p.add_argument("--zenoh-config", dest="zenoh_config", metavar="FILE.json5")
+
+    p = sub.add_parser("eval", help="evaluate a checkpoint's greedy policy on a map (64 episodes)")
+    p.add_argument("--checkpoint", required=True, help="a latest.pt, or a run directory")
+    p.add_argument("--map", default="sparse", help="train|sparse|cluttered|FILE.yaml (default: sparse)")
+    p.add_argument("--episodes", type=int, default=64)
+    p.add_argument("--out", required=True, help="output directory (episodes.json/.csv, summary.json, meta.json)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the goal sample for maps that ship none, and of lidar noise")
+    p.add_argument("--video", type=int, default=0, metavar="N", help="also render the first N episodes to MP4")
+
+    p = sub.add_parser("report", help="tables, statistics and figures from eval (and run) directories")
+    p.add_argument("dirs", nargs="+", metavar="RUN_OR_EVAL_DIR")
+    p.add_argument("--out", required=True)
+
+    p = sub.add_parser("experiment", help="the paper's grid: 3 algorithms x 3 rewards, train, evaluate, report")
+    p.add_argument("--out", required=True, help="experiment directory (resumable)")
+    p.add_argument("--budget-minutes", dest="minutes", type=float, help="training minutes per config")
+    p.add_argument("--steps", type=int, help="training env steps per config")
+    p.add_argument("--algos", default="sac,td3,ddpg")
+    p.add_argument("--rewards", default="sparse,slam,dense")
+    p.add_argument("--seeds", default="0", help="comma-separated seeds (the report aggregates across them)")
+    p.add_argument("--profile", default="paper", choices=["paper", "small"])
+    p.add_argument("--episodes", type=int, default=64)
+    p.add_argument("--config", metavar="FILE.toml", help="settings shared by every config")
+    p.add_argument("--transport", choices=["zenoh", "inproc"], default="zenoh")
+    p.add_argument("--actors", type=int)
+
+    p = sub.add_parser("bench", help="benchmarks: sim | learner | transport | e2e")
+    p.add_argument("what", choices=["sim", "learner", "transport", "e2e"])
+    p.add_argument("--json", action="store_true", help="print a JSON list of records")
+    p.add_argument("--seconds", type=float, default=None, help="time budget per measurement (learner, e2e)")
+
+    p = sub.add_parser("demo", help="a short scripted rollout rendered to a PNG (map, lidar, SLAM grid)")
+    p.add_argument("--map", default="train")
+    p.add_argument("--out", default="zenav-demo.png")
+    p.add_argument("--steps", type=int, default=120)
+    return parser
+
+
+def _run_config(args: argparse.Namespace):
+    from deploy.runconfig import load_run_config
+
+    flags = {k: getattr(args, k, None) for k in (
+        "name", "algo", "reward", "profile", "map", "eval_map", "eval_every_steps", "steps", "minutes", "seed", "run_dir",
+        "actors", "envs_per_actor", "two_core", "device", "bf16")}
+    listen = getattr(args, "listen", None)
+    if isinstance(listen, str):
+        flags["listen"] = listen
+    return load_run_config(getattr(args, "config", None), **flags)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    cfg = _run_config(args)
+    if args.transport == "inproc":
+        from deploy.train_inproc import train_inproc
+
+        status = train_inproc(cfg, progress=args.progress)
+    else:
+        from deploy.launch import train_distributed
+
+        status = train_distributed(cfg, zenoh_config=args.zenoh_config, progress=args.progress)
+    _print_summary(status)
+    return 0 if status.get("learner_exitcode") in (None, 0) else 1
+
+
+def _print_summary(status: dict) -> None:
+    rate = status.get("recent_success_rate")
+    eval_rate = status.get("eval_success_rate")
+    print(f"run directory: {status.get('run_dir')}")
+    print(f"  env steps {status.get('env_steps', 0):,}, updates {status.get('updates', 0):,}, "
+          f"episodes {status.get('episodes', {}).get('total', 0):,}, wall {status.get('wall_s', 0):.0f} s"
+          f" ({status.get('stop_reason') or 'stopped'})")
+    if rate is not None:
+        print(f"  recent training success rate {rate:.1%}")
+    if eval_rate is not None:
+        print(f"  greedy success rate on the eval map {eval_rate:.1%}")
+    print(f"  checkpoint: {Path(str(status.get('run_dir'))) / 'latest.pt'}; metrics: metrics.jsonl and TensorBoard events")
+
+
+def cmd_learner(args: argparse.Namespace) -> int:
+    from deploy.processes import learner_main
+    from deploy.runconfig import default_run_dir
+
+    listen = args.listen or ([] if args.connect else [DEFAULT_LISTEN])
+    if args.resume:
+        import dataclasses
+
+        from common.config import from_dict
+        from deploy.runconfig import RunConfig
+
+        saved = Path(args.resume) / "config.json"
+        if not saved.exists():
+            raise ConfigError(f"{args.resume}: not a run directory (no config.json)")
+        cfg = from_dict(RunConfig, json.loads(saved.read_text()), str(saved))
+        budget = {k: getattr(args, k) for k in ("steps", "minutes") if getattr(args, k) is not None}
+        cfg = dataclasses.replace(cfg, **budget)
+        run_dir = Path(args.resume)
+    else:
+        cfg = _run_config(args)
+        run_dir = Path(cfg.run_dir) if cfg.run_dir else default_run_dir(cfg)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+    print(f"run directory: {run_dir}", file=sys.stderr)
+    return learner_main(cfg.to_dict(), str(run_dir), listen, args.connect, args.zenoh_config)
+
+
+def cmd_actor(args: argparse.Namespace) -> int:
+    import os
+    import socket
+
+    from deploy.processes import actor_main
+
+    actor_id = args.actor_id or f"actor-{socket.gethostname()}-{os.getpid()}"
+    return actor_main(actor_id, args.connect or [DEFAULT_LISTEN], args.name, args.envs, args.seed, args.zenoh_config,
+                      steps_per_publish=args.steps_per_publish, weights_timeout_s=args.wait)
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from deploy.processes import router_main
+
+    return router_main(args.listen or [], args.zenoh_config)
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from deploy.progress import format_status
+    from deploy.zenoh_transport import make_config, query_status
+
+    with zenoh.open(make_config("peer", [], args.connect or [DEFAULT_LISTEN], args.zenoh_config)) as session:
+        status = query_status(session, args.name, timeout=args.timeout)
+    if status is None:
+        print(f"no learner answered for run {args.name!r} at {args.connect or [DEFAULT_LISTEN]}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(status, indent=1))
+    else:
+        print(format_status(status))
+        for actor in status.get("actors", []):
+            print(f"  {actor['id']}: {'alive' if actor.get('alive') else 'gone'} host {actor.get('host')} pid {actor.get('pid')} "
+                  f"env-steps/s {actor.get('env_steps_per_s') or 0:,.0f} lag {actor.get('policy_lag')} "
+                  f"transitions {actor.get('transitions', 0):,} missing {actor.get('missing', 0)}")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from actors.evaluate import evaluate
+
+    summary = evaluate(args.checkpoint, args.map, args.episodes, args.out, seed=args.seed)
+    if args.video:
+        from deploy.video import render_episodes
+
+        path = render_episodes(args.checkpoint, args.map, args.video, Path(args.out) / "episodes.mp4", seed=args.seed)
+        print(f"video: {path}")
+    rates = summary["rates"]
+    lo, hi = summary["success_ci"]
+    print(f"{args.map}: success {rates['success']:.1%} (95% CI {lo:.1%}-{hi:.1%}), collision {rates['collision']:.1%}, "
+          f"timeout {rates['timeout']:.1%} over {summary['episodes']} episodes in {summary['wall_s']:.1f} s")
+    print(f"results in {args.out}: episodes.json, episodes.csv, summary.json, meta.json")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from deploy.report import find_dirs, write_report
+
+    eval_dirs, train_dirs = find_dirs([Path(d) for d in args.dirs])
+    if not eval_dirs:
+        raise ConfigError(f"no evaluation directory (with meta.json and episodes.json) under {', '.join(args.dirs)}")
+    path = write_report(eval_dirs, Path(args.out), train_dirs)
+    print(f"report: {path}")
+    return 0
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from deploy.experiment import ExperimentSpec, run_experiment
+
+    spec = ExperimentSpec(
+        out=Path(args.out), algos=tuple(args.algos.split(",")), rewards=tuple(args.rewards.split(",")),
+        seeds=tuple(int(s) for s in args.seeds.split(",")), profile=args.profile, minutes=args.minutes, steps=args.steps,
+        episodes=args.episodes, config=args.config, transport=args.transport, actors=args.actors,
+    )
+    report = run_experiment(spec)
+    print(f"report: {report}")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    if args.what == "sim":
+        from deploy.bench_sim import run
+        run(json_out=args.json)
+    elif args.what == "learner":
+        from learner.bench_learner import run as run_learner
+        run_learner(json_out=args.json, **({"seconds": args.seconds} if args.seconds else {}))
+    elif args.what == "transport":
+        from deploy.bench_transport import run as run_transport
+        run_transport(json_out=args.json)
+    else:
+        from deploy.bench_e2e import run as run_e2e
+        run_e2e(json_out=args.json, **({"seconds": args.seconds} if args.seconds else {}))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    import time
+
+    import cv2
+    import numpy as np
+
+    from common.env import NavEnv
+
+    env = NavEnv(map=args.map, reward="dense", render_mode="rgb_array")
+    obs, _ = env.reset(seed=0)
+    t0 = time.perf_counter()
+    steps = 0
+    for steps in range(1, args.steps + 1):  # a scripted policy: steer towards the goal, turn away from close obstacles
+        bearing = obs[22] * np.pi
+        front = obs[8:13].min()
+        turn = np.clip(bearing * 1.5, -1, 1) if front > 0.15 else (1.0 if obs[:10].min() > obs[11:21].min() else -1.0)
+        obs, _, terminated, truncated, info = env.step(np.array([0.6 if front > 0.15 else -0.6, turn], np.float32))
+        if terminated or truncated:
+            break
+    rate = steps / (time.perf_counter() - t0)
+    cv2.imwrite(args.out, env.render()[..., ::-1])
+    print(f"{args.out}: {info['known_free'] + info['known_occupied']} cells mapped; "
+          f"{'goal reached' if info['is_success'] else 'collision' if info['collision'] else 'still driving'}; "
+          f"after {steps} steps; {rate:,.0f} env-steps/s with rendering off")
+    return 0
+
+
+COMMANDS = {"train": cmd_train, "learner": cmd_learner, "actor": cmd_actor, "router": cmd_router, "status": cmd_status,
+            "eval": cmd_eval, "report": cmd_report, "experiment": cmd_experiment, "bench": cmd_bench, "demo": cmd_demo}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", datefmt="%H:%M:%S")
+    from common.maps import MapError
+
+    try:
+        return COMMANDS[args.command](args) or 0
+    except (ConfigError, MapError, ValueError, FileNotFoundError) as err:
+        if args.verbose:
+            raise
+        print(f"zenav {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -15,14 +15,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from actors.actor import Actor, ActorConfig
-from actors.evaluate import run_episodes
-from common.maps import load_map
-from common.policy import Policy
 from common.types import ACT_DIM, OBS_DIM
+from deploy.greedy_eval import GreedyEvaluator
 from deploy.inproc import InprocHub
 from deploy.progress import TrainProgress
 from deploy.runconfig import RunConfig, default_run_dir
@@ -32,44 +29,6 @@ from learner.replay import ReplayBuffer
 from learner.service import Learner
 
 log = logging.getLogger("zenav.train")
-
-
-class GreedyEvaluator:
-    """Success rate of the greedy policy on the unseen eval map, every N env steps (the learning curve)."""
-
-    def __init__(self, cfg: RunConfig) -> None:
-        self.every = cfg.eval_every_steps
-        self.env_cfg = dataclasses.replace(cfg.env_config(), map=cfg.eval_map)
-        self.map = load_map(cfg.eval_map)
-        self.episodes = min(cfg.eval_episodes, len(self.map.goals) if self.map.goals is not None else cfg.eval_episodes)
-        self.next_at = self.every
-        self.last: float | None = None
-        self.history: list[tuple[int, float]] = []
-
-    def due(self, env_steps: int) -> bool:
-        return self.every > 0 and env_steps >= self.next_at
-
-    def run(self, algorithm: Any, version: int, env_steps: int, logger: MetricsLogger | None) -> float:
-        from common.maps import sample_eval_protocol
-
-        self.next_at = env_steps + self.every
-        policy = Policy.from_weights(algorithm.weights_message(version))
-        if self.map.goals is not None:
-            start, goals = self.map.start, self.map.goals[: self.episodes]
-        else:
-            start, goals = sample_eval_protocol(self.map, self.episodes, 0)
-        records = run_episodes(policy, self.env_cfg, self.map, start, goals, seed=0)
-        outcomes = [r["outcome"] for r in records]
-        rate = outcomes.count("success") / len(outcomes)
-        self.last = rate
-        self.history.append((env_steps, rate))
-        if logger is not None:
-            logger.log(env_steps, **{
-                "eval/success_rate": rate,
-                "eval/collision_rate": outcomes.count("collision") / len(outcomes),
-                "eval/return": float(np.mean([r["return"] for r in records])),
-            })
-        return rate
 
 
 def train_inproc(cfg: RunConfig, progress: bool | None = None) -> dict[str, Any]:
@@ -107,7 +66,7 @@ def train_inproc(cfg: RunConfig, progress: bool | None = None) -> dict[str, Any]
                 actor.step(credit_timeout=0.0)  # never block: the learner runs in this same thread
                 learner.step()
                 if evaluator.due(learner.env_steps) and learner.updates > 0:
-                    evaluator.run(algorithm, learner.version, learner.env_steps, logger)
+                    evaluator.run(algorithm.weights_message(learner.version), learner.env_steps, logger)
                 reason = learner.budget_reached()
                 if reason:
                     learner.stop_reason = reason
@@ -121,7 +80,7 @@ def train_inproc(cfg: RunConfig, progress: bool | None = None) -> dict[str, Any]
         if stop.is_set():
             learner.stop_reason = "interrupted"
         if evaluator.every > 0 and learner.updates > 0:
-            evaluator.run(algorithm, learner.version, learner.env_steps, logger)
+            evaluator.run(algorithm.weights_message(learner.version), learner.env_steps, logger)
         learner.log_metrics()
         learner.checkpoint()
     finally:

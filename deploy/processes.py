@@ -1,0 +1,241 @@
+"""The process entry points: one learner, one actor, a router. Each opens exactly one Zenoh session.
+
+This is where the roles are wired to Zenoh (STYLE 3): the Learner and Actor components take the
+transport objects in their constructors; the comments say what each connection carries.
+Every process closes its session on exit (`with zenoh.open(...)`), handles SIGTERM/SIGINT by
+stopping cleanly, and never hangs at exit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from common.types import ACT_DIM, OBS_DIM, WeightsMessage
+
+log = logging.getLogger("zenav")
+
+EXIT_OK, EXIT_ERROR, EXIT_DIVERGED, EXIT_NO_LEARNER = 0, 1, 3, 4
+
+
+def setup_logging(log_file: Path | None = None, level: int = logging.INFO, console_level: int = logging.INFO) -> None:
+    root = logging.getLogger()
+    root.handlers.clear()
+    root.setLevel(level)
+    fmt = logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s", "%H:%M:%S")
+    console = logging.StreamHandler()
+    console.setLevel(console_level)
+    console.setFormatter(fmt)
+    root.addHandler(console)
+    if log_file is not None:
+        log_file.parent.mkdir(parents=True, exist_ok=True)
+        handler = logging.FileHandler(log_file)
+        handler.setFormatter(fmt)
+        root.addHandler(handler)
+
+
+def stop_on_signals(stop: Any) -> None:
+    """SIGTERM and SIGINT set `stop` (a threading or multiprocessing Event)."""
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+
+
+def _pin_threads(threads: int) -> None:
+    import torch
+
+    if threads > 0:
+        torch.set_num_threads(threads)
+        torch.set_num_interop_threads(1) if not getattr(_pin_threads, "done", False) else None
+        _pin_threads.done = True  # type: ignore[attr-defined]
+
+
+class _AnnotatingPublisher:
+    """Adds the run's env settings to every weights message (so remote actors need no config) and
+    keeps the newest message for the evaluation thread."""
+
+    def __init__(self, inner: Any, extra_meta: dict[str, Any]) -> None:
+        self.inner = inner
+        self.extra_meta = extra_meta
+        self.latest: WeightsMessage | None = None
+
+    def publish(self, msg: WeightsMessage) -> None:
+        msg = WeightsMessage(msg.version, msg.state, {**msg.meta, **self.extra_meta})
+        self.latest = msg
+        self.inner.publish(msg)
+
+    def close(self) -> None:
+        self.inner.close()
+
+
+def learner_main(cfg_dict: dict[str, Any], run_dir: str, listen: list[str], connect: list[str],
+                 zenoh_config: str | None, mode: str = "peer", stop: Any = None, console_level: int = logging.INFO) -> int:
+    """The learner process: ingest over Zenoh, updates, weights, credits, status, checkpoints."""
+    import zenoh
+
+    from common.config import from_dict
+    from deploy.greedy_eval import GreedyEvaluator
+    from deploy.runconfig import RunConfig
+    from deploy.zenoh_transport import (MembershipWatcher, StatusServer, ZenohCreditPublisher, ZenohTransitionStream,
+                                        ZenohWeightPublisher, declare_alive, make_config)
+    from learner.algorithms import DivergenceError, make_algorithm
+    from learner.metrics_log import MetricsLogger
+    from learner.replay import ReplayBuffer
+    from learner.service import Learner
+
+    cfg = from_dict(RunConfig, cfg_dict, "run config")
+    out = Path(run_dir)
+    setup_logging(out / "logs" / "learner.log", console_level=console_level)
+    stop = stop if stop is not None else threading.Event()
+    stop_on_signals(stop)
+    algo_cfg = cfg.algo_config()
+    _pin_threads(algo_cfg.threads or (1 if cfg.two_core else 0))
+    max_steps, max_seconds = cfg.budget()
+    service_cfg = dataclasses.replace(cfg.learner, max_env_steps=max_steps, max_seconds=max_seconds)
+    env_cfg = cfg.env_config()
+    with zenoh.open(make_config(mode, listen, connect, zenoh_config)) as session:
+        stream = ZenohTransitionStream(session, cfg.name)  # actors' transitions and episodes -> ingest thread
+        weights = _AnnotatingPublisher(ZenohWeightPublisher(session, cfg.name), {"env": dataclasses.asdict(env_cfg)})  # weights -> actors (+ queryable)
+        credits = ZenohCreditPublisher(session, cfg.name)  # flow control -> actors
+        members = MembershipWatcher(session, cfg.name)  # liveliness: who joined, who left
+        token = declare_alive(session, cfg.name, "learner", "learner")
+        logger = MetricsLogger(out)
+        learner = Learner(algo_cfg, service_cfg, make_algorithm(algo_cfg), ReplayBuffer(algo_cfg.buffer_size, OBS_DIM, ACT_DIM, seed=cfg.seed),
+                          stream, weights, credits, logger, out,
+                          run_config={"env": dataclasses.asdict(env_cfg), "run": cfg.to_dict()})
+        if learner.resume():
+            log.info("resumed from %s/latest.pt at %d env steps", out, learner.env_steps)
+        evaluator = GreedyEvaluator(cfg) if cfg.eval_every_steps > 0 else None
+        status = lambda: learner_status(learner, stream, members, evaluator, out)  # noqa: E731
+        server = StatusServer(session, cfg.name, status)  # zenav/<run>/status -> JSON
+        eval_thread = threading.Thread(target=_evaluate_periodically, args=(evaluator, weights, learner, logger, stop),
+                                       daemon=True, name="greedy-eval") if evaluator else None
+        log.info("learner %s (%s) for run %s listening on %s", cfg.algo, cfg.profile, cfg.name, listen or connect)
+        code = EXIT_OK
+        try:
+            if eval_thread:
+                eval_thread.start()
+            learner.run(stop)
+            log.info("learner stopped: %s", learner.stop_reason)
+        except DivergenceError as err:
+            log.error("training diverged: %s", err)
+            code = EXIT_DIVERGED
+        finally:
+            stop.set()
+            if eval_thread:
+                eval_thread.join(timeout=60)
+            if evaluator is not None and learner.updates > 0 and weights.latest is not None and code == EXIT_OK:
+                evaluator.run(weights.latest, learner.env_steps, logger)
+            final = status()
+            (out / "final_status.json").write_text(json.dumps(final, indent=1, default=str))
+            for part in (server, stream, weights, credits, members):
+                part.close()
+            token.undeclare()
+            logger.close()
+    return code
+
+
+def _evaluate_periodically(evaluator: Any, weights: _AnnotatingPublisher, learner: Any, logger: Any, stop: Any) -> None:
+    while not stop.is_set():
+        time.sleep(0.5)
+        if evaluator.due(learner.env_steps) and weights.latest is not None and learner.updates > 0:
+            try:
+                evaluator.run(weights.latest, learner.env_steps, logger)
+            except Exception:  # an evaluation bug must not kill training
+                log.exception("greedy evaluation failed")
+                evaluator.next_at = learner.env_steps + evaluator.every
+
+
+def learner_status(learner: Any, stream: Any, members: Any, evaluator: Any, run_dir: Path) -> dict[str, Any]:
+    """The learner's status() with the transport's view of each actor: membership, heartbeats, gaps, lag."""
+    status = learner.status()
+    counters = stream.counters()
+    alive = members.alive_ids("actor")
+    now = time.time()
+    actors = []
+    for sender, c in sorted(counters.items()):
+        mine = status["senders"].get(sender, {})
+        actors.append({
+            "id": sender, "alive": sender in alive, "host": c["host"], "pid": c["pid"],
+            "last_heartbeat": c["last_seen"], "heartbeat_age_s": None if not c["last_seen"] else round(now - c["last_seen"], 3),
+            "env_steps_per_s": c["env_steps_per_s"], "policy_lag": mine.get("policy_lag"),
+            "transitions": c["transitions"], "dropped": mine.get("dropped", 0), "missing": c["missing"],
+            "frames_bad": c["frames_bad"], "restarts": c["restarts"],
+        })
+    for actor_id in sorted(alive - set(counters)):
+        actors.append({"id": actor_id, "alive": True, "transitions": 0})
+    status.update(
+        actors_alive=len(alive), actors=actors, run_dir=str(run_dir),
+        missing_transitions=sum(c["missing"] for c in counters.values()),
+        bad_frames=sum(sum(c["frames_bad"].values()) for c in counters.values()),
+        eval_success_rate=None if evaluator is None else evaluator.last,
+        eval_history=[] if evaluator is None else list(evaluator.history),
+        host=socket.gethostname(), pid=os.getpid(),
+    )
+    return status
+
+
+def actor_main(actor_id: str, connect: list[str], run: str, num_envs: int, seed: int, zenoh_config: str | None,
+               env: dict[str, Any] | None = None, steps_per_publish: int = 4, threads: int = 1,
+               stop: Any = None, log_file: str | None = None, mode: str = "peer", weights_timeout_s: float = 600.0,
+               console_level: int = logging.INFO) -> int:
+    """One actor process: K envs, local policy, transitions out over Zenoh."""
+    import zenoh
+
+    from actors.actor import Actor, ActorConfig
+    from common.config import from_dict
+    from common.sim import EnvConfig
+    from deploy.zenoh_transport import ZenohTransitionSink, ZenohWeightSource, declare_alive, make_config
+
+    setup_logging(Path(log_file) if log_file else None, console_level=console_level)
+    stop = stop if stop is not None else threading.Event()
+    stop_on_signals(stop)
+    _pin_threads(threads)
+    env_cfg = from_dict(EnvConfig, env, "env settings") if env else None
+    with zenoh.open(make_config(mode, [], connect, zenoh_config)) as session:
+        token = declare_alive(session, run, "actor", actor_id)  # membership: the learner sees us join/leave
+        sink = ZenohTransitionSink(session, run, actor_id)  # transitions/episodes -> learner; credits <- learner
+        weights = ZenohWeightSource(session, run)  # weights <- learner (get, then subscription)
+        actor = Actor(ActorConfig(actor_id=actor_id, num_envs=num_envs, seed=seed, steps_per_publish=steps_per_publish,
+                                  weights_timeout_s=weights_timeout_s, env=env_cfg), sink, weights)
+        code = EXIT_OK
+        try:
+            log.info("%s: waiting for a learner on %s (run %s)", actor_id, connect, run)
+            actor.start()
+            while not stop.is_set():
+                actor.step(credit_timeout=0.5)
+                if hasattr(sink, "note_env_steps_per_s") and actor.env_steps_per_s:
+                    sink.note_env_steps_per_s(actor.env_steps_per_s)
+            actor.flush()
+        except TimeoutError as err:
+            log.error("%s", err)
+            code = EXIT_NO_LEARNER
+        finally:
+            actor.close()
+            for part in (sink, weights):
+                part.close()
+            token.undeclare()
+    return code
+
+
+def router_main(listen: list[str], zenoh_config: str | None, stop: Any = None) -> int:
+    """A Zenoh router for multi-host runs: actors and learner connect to it."""
+    import zenoh
+
+    from deploy.zenoh_transport import make_config
+
+    setup_logging()
+    stop = stop if stop is not None else threading.Event()
+    stop_on_signals(stop)
+    with zenoh.open(make_config("router", listen, [], zenoh_config)):
+        log.info("zenoh router listening on %s; Ctrl-C to stop", listen or "tcp/0.0.0.0:7447")
+        while not stop.is_set():
+            stop.wait(0.5)
+    return EXIT_OK
