@@ -19,6 +19,7 @@ Also, when available:
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import time
 from collections.abc import Callable, Sequence
@@ -50,26 +51,50 @@ def _random_batch(rng: np.random.Generator, size: int) -> ReplaySample:
     )
 
 
-def _rate(step: Callable[[], int], seconds: float) -> tuple[float, list[float]]:
-    """Median rate (items/s) over WINDOWS windows of seconds/WINDOWS each, after a warm-up."""
-    deadline = time.perf_counter() + seconds * WARMUP_FRACTION
+def _warm_up(step: Callable[[], int], seconds: float) -> None:
+    deadline = time.perf_counter() + seconds
     step()
     while time.perf_counter() < deadline:
         step()
+
+
+def _window(step: Callable[[], int], seconds: float) -> float:
+    """Items per second over one window of at least `seconds`."""
+    items, start = 0, time.perf_counter()
+    while True:
+        items += step()
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds:
+            return items / elapsed
+
+
+def _interleaved_rates(steps: list[Callable[[], int]], seconds: float) -> list[list[float]]:
+    """Per-step window rates, the windows of all steps interleaved round by round.
+
+    Interleaving spreads any load from other processes evenly over the compared variants, so the
+    ratios between them stay meaningful on a shared machine even when the absolute rates do not.
+    """
+    for step in steps:
+        _warm_up(step, seconds * WARMUP_FRACTION)
     window = seconds * (1.0 - WARMUP_FRACTION) / WINDOWS
-    rates = []
+    rates: list[list[float]] = [[] for _ in steps]
     for _ in range(WINDOWS):
-        items, start = 0, time.perf_counter()
-        while True:
-            items += step()
-            elapsed = time.perf_counter() - start
-            if elapsed >= window:
-                break
-        rates.append(items / elapsed)
-    return statistics.median(rates), rates
+        for step, step_rates in zip(steps, rates):
+            step_rates.append(_window(step, window))
+    return rates
 
 
-def _bench_ours(algo: str, profile: str, bf16: bool, seconds: float) -> dict[str, Any]:
+def _rate(step: Callable[[], int], seconds: float) -> tuple[float, list[float]]:
+    """Median rate (items/s) over WINDOWS windows of seconds/WINDOWS each, after a warm-up."""
+    windows = _interleaved_rates([step], seconds)[0]
+    return statistics.median(windows), windows
+
+
+Runner = tuple[dict[str, Any], Callable[[], int]]
+"""A record to fill in and the step to time (returns the number of updates it did)."""
+
+
+def _ours(algo: str, profile: str, bf16: bool) -> Runner:
     cfg = algo_config(algo, profile, bf16=bf16)
     algorithm = make_algorithm(cfg)
     rng = np.random.default_rng(0)
@@ -81,13 +106,11 @@ def _bench_ours(algo: str, profile: str, bf16: bool, seconds: float) -> dict[str
         counter[0] += 1
         return 1
 
-    rate, windows = _rate(step, seconds)
     return {"impl": "zenav", "algo": algo, "profile": profile, "bf16": bf16, "batch_size": cfg.batch_size,
-            "hidden": list(cfg.hidden), "updates_per_s": rate, "ms_per_update": 1e3 / rate,  # type: ignore[arg-type]
-            "windows": windows}
+            "hidden": list(cfg.hidden)}, step  # type: ignore[arg-type]
 
 
-def _bench_sb3(algo: str, profile: str, seconds: float) -> dict[str, Any]:
+def _sb3(algo: str, profile: str) -> Runner:
     import gymnasium as gym  # noqa: PLC0415
     import stable_baselines3 as sb3  # noqa: PLC0415
     from stable_baselines3.common.logger import configure  # noqa: PLC0415
@@ -125,16 +148,15 @@ def _bench_sb3(algo: str, profile: str, seconds: float) -> dict[str, Any]:
     buffer.rewards[:] = rng.normal(0, 1, buffer.rewards.shape)
     buffer.dones[:] = rng.random(buffer.dones.shape) < 0.05
     buffer.full, buffer.pos = True, 0
-    steps_per_call = 4
+    steps_per_call = 2
 
     def step() -> int:
         model.train(gradient_steps=steps_per_call, batch_size=cfg.batch_size)
         return steps_per_call
 
-    rate, windows = _rate(step, seconds)
     assert size > cfg.batch_size  # type: ignore[operator]
     return {"impl": "sb3", "algo": algo, "profile": profile, "bf16": False, "batch_size": cfg.batch_size,
-            "hidden": hidden, "updates_per_s": rate, "ms_per_update": 1e3 / rate, "windows": windows}
+            "hidden": hidden}, step
 
 
 def _bench_replay(seconds: float) -> list[dict[str, Any]]:
@@ -172,7 +194,7 @@ def _bench_levers(profile: str, seconds: float) -> list[dict[str, Any]]:
     obs, actions = torch.rand(size, OBS_DIM), torch.rand(size, ACT_DIM)
     fused = FusedCritic(OBS_DIM, ACT_DIM, hidden, 2)
     separate = [mlp(OBS_DIM + ACT_DIM, hidden, 1) for _ in range(2)]
-    records = []
+    records: list[dict[str, Any]] = []
 
     def critics(forward: Callable[[], torch.Tensor], bf16: bool) -> Callable[[], int]:
         def step() -> int:
@@ -186,22 +208,19 @@ def _bench_levers(profile: str, seconds: float) -> list[dict[str, Any]]:
         x = torch.cat([obs, actions], -1)
         return torch.stack([critic(x).squeeze(-1) for critic in separate])
 
+    runners: list[Runner] = []
     for bf16 in (False, True):
         for name, forward in (("critic_fused", lambda: fused(obs, actions)), ("critic_separate", forward_separate)):
-            rate, _ = _rate(critics(forward, bf16), seconds)
-            records.append({"impl": "lever", "lever": name, "profile": profile, "bf16": bf16, "per_s": rate})
+            runners.append(({"impl": "lever", "lever": name, "profile": profile, "bf16": bf16}, critics(forward, bf16)))
     for kind in ("fused", "foreach"):
-        params = list(fused.parameters()) + [p for critic in separate for p in critic.parameters()]
+        params = [torch.nn.Parameter(p.detach().clone()) for p in fused.parameters()]
         for p in params:
             p.grad = torch.randn_like(p)
         optimizer = torch.optim.Adam(params, lr=1e-4, **{kind: True})
-
-        def adam_step() -> int:
-            optimizer.step()
-            return 1
-
-        rate, _ = _rate(adam_step, seconds)
-        records.append({"impl": "lever", "lever": f"adam_{kind}", "profile": profile, "bf16": False, "per_s": rate})
+        runners.append(({"impl": "lever", "lever": f"adam_{kind}", "profile": profile, "bf16": False},
+                        lambda optimizer=optimizer: optimizer.step() or 1))
+    for (record, _), windows in zip(runners, _interleaved_rates([step for _, step in runners], seconds)):
+        records.append({**record, "per_s": statistics.median(windows)})
     return records
 
 
@@ -209,7 +228,8 @@ def run(json_out: bool, seconds: float = 2.0, threads: Sequence[int] = (1, 2), p
         algos: Sequence[str] = ALGOS, sb3: bool = True, levers: bool = True) -> list[dict[str, Any]]:
     """Measure, print (JSON list or a rich table) and return the records.
 
-    `seconds` is the budget per measurement (warm-up plus WINDOWS windows).
+    `seconds` is the budget per measured variant (warm-up plus WINDOWS windows); the windows of all
+    variants at one thread count are interleaved round by round.
     """
     notes: list[str] = []
     have_sb3 = False
@@ -222,20 +242,26 @@ def run(json_out: bool, seconds: float = 2.0, threads: Sequence[int] = (1, 2), p
             notes.append("stable-baselines3 not installed: no side-by-side rows (pip install stable-baselines3)")
     torch_threads = torch.get_num_threads()
     records: list[dict[str, Any]] = []
+    load_before = os.getloadavg()[0]
     try:
         for profile in profiles:
             for n_threads in threads:
                 torch.set_num_threads(n_threads)
-                for algo in algos:
-                    group = [_bench_ours(algo, profile, bf16, seconds) for bf16 in (False, True)]
-                    if have_sb3:
-                        reference = _bench_sb3(algo, profile, seconds)
-                        for record in group:
-                            record["vs_sb3"] = record["updates_per_s"] / reference["updates_per_s"]
-                        group.append(reference)
-                    for record in group:
-                        record.update(bench="learner", threads=n_threads)
-                    records += group
+                runners = [_ours(algo, profile, bf16) for algo in algos for bf16 in (False, True)]
+                if have_sb3:
+                    runners += [_sb3(algo, profile) for algo in algos]
+                all_windows = _interleaved_rates([step for _, step in runners], seconds)
+                group = []
+                for (record, _), windows in zip(runners, all_windows):
+                    rate = statistics.median(windows)
+                    group.append({**record, "bench": "learner", "threads": n_threads, "updates_per_s": rate,
+                                  "ms_per_update": 1e3 / rate, "windows": windows})
+                reference = {r["algo"]: r["updates_per_s"] for r in group if r["impl"] == "sb3"}
+                for record in group:
+                    if record["impl"] == "zenav" and record["algo"] in reference:
+                        record["vs_sb3"] = record["updates_per_s"] / reference[record["algo"]]
+                records += group
+                del runners
                 if levers:
                     records += [{**r, "bench": "learner", "threads": n_threads} for r in _bench_levers(profile, seconds / 2)]
         torch.set_num_threads(1)
@@ -245,6 +271,12 @@ def run(json_out: bool, seconds: float = 2.0, threads: Sequence[int] = (1, 2), p
             notes.append("learner/replay.py not present: replay insert/sample rates skipped")
     finally:
         torch.set_num_threads(torch_threads)
+    load = max(load_before, os.getloadavg()[0])
+    for record in records:
+        record["loadavg_1min"] = load
+    if load > 1.5:
+        notes.append(f"1-minute load average reached {load:.1f} on {os.cpu_count()} CPUs: other processes were "
+                     "running; absolute rates are low, ratios (interleaved windows) still compare like with like")
     if json_out:
         print(json.dumps(records, indent=1))
     else:
