@@ -101,8 +101,9 @@ class AlgoConfig:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
         if not (0.0 < self.tau <= 1.0 and 0.0 <= self.gamma <= 1.0):
             raise ConfigError(f"need 0 < tau <= 1 and 0 <= gamma <= 1, got tau={self.tau}, gamma={self.gamma}")
-        if min(self.policy_noise, self.noise_clip, self.exploration_noise, self.learning_starts, self.threads) < 0:  # type: ignore[type-var]
-            raise ConfigError("policy_noise, noise_clip, exploration_noise, learning_starts, threads must be >= 0")
+        for name in ("policy_noise", "noise_clip", "exploration_noise", "learning_starts", "threads"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
 
     @property
     def n_critics(self) -> int:
