@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from common.networks import GaussianActor, build_actor
-from common.types import ACT_DIM, WeightsMessage
+from common.types import WeightsMessage
 
 MODES = ("explore", "greedy")
 
@@ -88,9 +88,9 @@ class Policy:
 
     def uniform(self, count: int, rng: np.random.Generator) -> np.ndarray:
         """`count` uniform random actions in [-1, 1] (the warm-up before learning starts)."""
-        return uniform_actions(count, rng, self.act_dim)
+        return uniform_actions(count, self.act_dim, rng)
 
 
-def uniform_actions(count: int, rng: np.random.Generator, act_dim: int = ACT_DIM) -> np.ndarray:
+def uniform_actions(count: int, act_dim: int, rng: np.random.Generator) -> np.ndarray:
     """(count, act_dim) float32 uniform in [-1, 1], for actors that have no weights yet."""
     return rng.uniform(-1.0, 1.0, size=(count, act_dim)).astype(np.float32)

@@ -169,7 +169,7 @@ def test_uniform_warm_up_actions():
     actions = policy.uniform(K, np.random.default_rng(0))
     assert actions.shape == (K, ACT_DIM) and actions.dtype == np.float32
     assert np.all(np.abs(actions) <= 1.0) and actions.min() < -0.9 and actions.max() > 0.9
-    np.testing.assert_array_equal(actions, uniform_actions(K, np.random.default_rng(0)))
+    np.testing.assert_array_equal(actions, uniform_actions(K, ACT_DIM, np.random.default_rng(0)))
 
 
 @pytest.mark.parametrize("algo", ALGOS)
