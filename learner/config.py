@@ -10,6 +10,11 @@ Profiles:
   `zenav experiment`).
 - ``small``: for quick local runs and tests: hidden (256, 256), batch 128, buffer 100_000,
   learning_starts 1_000. Learning rates, gamma, tau and TD3/SAC settings stay as in Table 1.
+
+`bf16` is off by default (fp32 is what the paper ran). Turning it on runs the hidden-layer
+matmuls in bf16 (2-2.5x faster updates at the paper profile on AMX CPUs, see `zenav bench
+learner`) while master weights, optimiser state, output layers and losses stay fp32; on
+Pendulum-v1 SAC (3 seeds) and TD3 reached the same returns with it on as off.
 """
 
 from __future__ import annotations
