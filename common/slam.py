@@ -5,18 +5,26 @@ odometry noise switched on, at a drifting dead-reckoned estimate, so the map sme
 SLAM front end's would without loop closure). It is not a full SLAM system; it produces the
 known-cell counts (O_c and F_c of paper eq. 6) that the map rewards need.
 
-Update rule per scan: every cell a beam passes through before its end point gets `log_odds_free`
-once; the cell at a hit gets `log_odds_occupied` once. A cell is known free below
+Update rule per scan: every cell inside the scan polygon (the robot and each beam's end point,
+pulled back half a cell) gets `log_odds_free` once; the cell at each hit gets `log_odds_occupied`
+once. The polygon's straight edges between neighbouring beams make it a slight over-estimate of
+the seen area near occlusion edges, the usual trade-off of polygon-filling mappers. A cell is known free below
 -`known_threshold`, known occupied above +`known_threshold`. All K grids live in one array and
-are updated with flat fancy indexing, with a stamp array to visit each touched cell once per scan,
-so the exact change in known cells per robot costs no sort and no loop over robots.
+are updated together: one cv2.fillPoly call fills every robot's scan polygon into its tile of
+one tall mask, np.flatnonzero turns that into sorted distinct cells, and flat fancy indexing
+updates the log-odds; only the few cells whose known state changes are counted, so the exact
+change in known cells per robot costs no loop over robots or beams.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
+
+_SHIFT = 4
+"""Fractional bits of the polygon vertices given to cv2.fillPoly (1/16 cell)."""
 
 
 @dataclass
@@ -43,7 +51,7 @@ class OccupancyGrids:
         self.height = int(np.ceil((ymax - ymin) / config.resolution))
         self.cells = self.width * self.height
         self.log_odds = np.zeros(num_envs * self.cells, dtype=np.float32)
-        self._stamp = np.zeros(num_envs * self.cells, dtype=np.int32)
+        self._mask = np.zeros((num_envs * self.height, self.width), np.uint8)  # scan polygons, one tile per robot
         self.free_count = np.zeros(num_envs, dtype=np.int64)
         self.occupied_count = np.zeros(num_envs, dtype=np.int64)
         self._offsets: np.ndarray | None = None
@@ -54,7 +62,7 @@ class OccupancyGrids:
 
     @property
     def nbytes(self) -> int:
-        return self.log_odds.nbytes + self._stamp.nbytes
+        return self.log_odds.nbytes + self._mask.nbytes
 
     def reset(self, env_ids: np.ndarray) -> None:
         for env in np.asarray(env_ids, dtype=np.int64):
@@ -93,20 +101,39 @@ class OccupancyGrids:
         cos, sin = np.cos(world).astype(np.float32), np.sin(world).astype(np.float32)
         # end of each beam in cells, shortened so every sample stays inside the grid (convex box)
         length = np.minimum(ranges.astype(np.float32) * inv, self._box_exit(gx0, gy0, cos, sin))
-        num_samples = int(np.ceil(range_max * inv))
-        along = np.arange(num_samples, dtype=np.float32) + np.float32(0.5)  # one sample per cell length
-        valid = along[None, None, :] < (length - np.float32(0.5))[:, :, None]  # stop half a cell short
-        cols = (gx0[:, None, None] + cos[:, :, None] * along).astype(np.int32)
-        rows = (gy0[:, None, None] + sin[:, :, None] * along).astype(np.int32)
-        base = (ids * self.cells).astype(np.int32)
-        flat = rows * np.int32(width) + cols + base[:, None, None]
-        self._apply(flat[valid], cfg.log_odds_free)
+        n = len(ids)
+        # free space: the scan polygon (the robot, then every beam's end pulled back half a cell),
+        # filled by OpenCV for all robots in one call, each robot's grid a tile of one tall image
+        reach = np.maximum(length - np.float32(0.5), 0)
+        scale = np.float32(1 << _SHIFT)
+        poly = np.empty((n, cos.shape[1] + 1, 2), np.int32)
+        tile_y = (np.arange(n, dtype=np.float32) * height)[:, None]
+        poly[:, 0, 0] = ((gx0 - 0.5) * scale).astype(np.int32)  # OpenCV puts pixel centres at integers
+        poly[:, 0, 1] = ((gy0 - 0.5 + tile_y[:, 0]) * scale).astype(np.int32)
+        poly[:, 1:, 0] = ((gx0[:, None] + cos * reach - 0.5) * scale).astype(np.int32)
+        poly[:, 1:, 1] = ((gy0[:, None] + sin * reach - 0.5 + tile_y) * scale).astype(np.int32)
+        if self._mask.shape[0] < n * height:
+            self._mask = np.zeros((n * height, width), np.uint8)
+        mask = self._mask[: n * height]
+        cv2.fillPoly(mask, list(poly[:, :, None, :]), 1, lineType=cv2.LINE_8, shift=_SHIFT)
+        points = cv2.findNonZero(mask)  # each filled cell once, in row order (SIMD; faster than np.flatnonzero)
+        mask[:] = 0
+        if points is None:
+            return self.known_count[ids] - before
+        points = points.reshape(-1, 2)
+        free = points[:, 1].astype(np.int64) * width + points[:, 0]
+        if not np.array_equal(ids, np.arange(n)):  # tile j holds robot ids[j]
+            tile = free // self.cells
+            free = free + (ids[tile] - tile) * self.cells
+        self._apply(free, cfg.log_odds_free)
 
+        base = (ids * self.cells).astype(np.int64)
         end = np.maximum(length - np.float32(1e-3), 0)
-        hcol = (gx0[:, None] + cos * end).astype(np.int32)
-        hrow = (gy0[:, None] + sin * end).astype(np.int32)
-        hits = (hrow * np.int32(width) + hcol + base[:, None])[hit]
-        self._apply(hits, cfg.log_odds_occupied)
+        hcol = (gx0[:, None] + cos * end).astype(np.int64)
+        hrow = (gy0[:, None] + sin * end).astype(np.int64)
+        hits = (hrow * width + hcol + base[:, None])[hit]
+        hits.sort()  # neighbouring beams often end in one cell: each cell once
+        self._apply(hits[np.concatenate(([True], hits[1:] != hits[:-1]))] if hits.size else hits, cfg.log_odds_occupied)
         return self.known_count[ids] - before
 
     def _box_exit(self, gx0: np.ndarray, gy0: np.ndarray, cos: np.ndarray, sin: np.ndarray) -> np.ndarray:
@@ -118,25 +145,32 @@ class OccupancyGrids:
             ty = np.where(sin > tiny, (h - gy0[:, None]) / sin, np.where(sin < -tiny, -gy0[:, None] / sin, np.inf))
         return np.minimum(tx, ty).astype(np.float32)
 
-    def _apply(self, flat: np.ndarray, delta: float) -> None:
-        """Add `delta` once to each distinct cell in `flat` and keep the per-robot counts exact."""
-        if flat.size == 0:
+    def _apply(self, cells: np.ndarray, delta: float) -> None:
+        """Add `delta` to each of the distinct `cells` (flat indices) and keep the per-robot counts exact."""
+        if cells.size == 0:
             return
         cfg = self.config
-        order = np.arange(flat.size, dtype=np.int32)
-        self._stamp[flat] = order
-        unique = flat[self._stamp[flat] == order]  # one representative per cell, no sort
-        old = self.log_odds[unique]
-        new = np.clip(old + np.float32(delta), -cfg.log_odds_clamp, cfg.log_odds_clamp)
-        self.log_odds[unique] = new
+        old = self.log_odds[cells]
+        if delta < 0:
+            new = np.maximum(old + np.float32(delta), np.float32(-cfg.log_odds_clamp))
+        else:
+            new = np.minimum(old + np.float32(delta), np.float32(cfg.log_odds_clamp))
+        self.log_odds[cells] = new
         thr = np.float32(cfg.known_threshold)
-        d_occ = (new > thr).view(np.int8) - (old > thr).view(np.int8)
-        d_free = (new < -thr).view(np.int8) - (old < -thr).view(np.int8)
-        for counts, change in ((self.occupied_count, d_occ), (self.free_count, d_free)):
-            changed = np.flatnonzero(change)  # few cells change state per scan: count only those
-            if changed.size:
-                env = unique[changed] // self.cells
-                counts += np.bincount(env, weights=change[changed], minlength=self.num_envs).astype(np.int64)
+        # a free update lowers log-odds: cells can become free, or stop being occupied; an occupied one the reverse
+        if delta < 0:
+            changed = ((old >= -thr) & (new < -thr)) | ((old > thr) & (new <= thr))
+        else:
+            changed = ((old <= thr) & (new > thr)) | ((old < -thr) & (new >= -thr))
+        where = np.flatnonzero(changed)  # few cells change state per scan: count only those
+        if where.size == 0:
+            return
+        o, n = old[where], new[where]
+        env = cells[where] // self.cells
+        d_occ = (n > thr).astype(np.int64) - (o > thr)
+        d_free = (n < -thr).astype(np.int64) - (o < -thr)
+        self.occupied_count += np.bincount(env, weights=d_occ, minlength=self.num_envs).astype(np.int64)
+        self.free_count += np.bincount(env, weights=d_free, minlength=self.num_envs).astype(np.int64)
 
     def render(self, env: int) -> np.ndarray:
         """uint8 image (H, W), row 0 at the top: 127 unknown, white free, black occupied."""
