@@ -65,7 +65,9 @@ class RunConfig:
     """Env steps per transitions frame of each actor."""
 
     def algo_config(self) -> AlgoConfig:
-        return algo_config(self.algo, self.profile, seed=self.seed, **self.algo_overrides)
+        overrides = dict(self.algo_overrides)
+        overrides.setdefault("bf16", bf16_is_fast(overrides.get("device", "cpu")))
+        return algo_config(self.algo, self.profile, seed=self.seed, **overrides)
 
     def env_config(self) -> EnvConfig:
         return dataclasses.replace(self.env, map=self.map, reward=self.reward)
@@ -83,6 +85,21 @@ class RunConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def bf16_is_fast(device: str) -> bool:
+    """bf16 autocast by default only where the hardware does bf16 matmuls natively (AMX / AVX512-BF16, or CUDA).
+
+    There it is ~2x faster at the paper profile with the same learning (fp32 master weights and
+    fp32 output layers and losses); elsewhere bf16 on a CPU is slower than fp32.
+    """
+    if device == "cuda":
+        return True
+    try:
+        flags = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+    return " amx_bf16" in flags or " avx512_bf16" in flags
 
 
 def load_run_config(path: str | Path | None, **flags: Any) -> RunConfig:
