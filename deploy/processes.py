@@ -42,10 +42,23 @@ def setup_logging(log_file: Path | None = None, level: int = logging.INFO, conso
         root.addHandler(handler)
 
 
-def stop_on_signals(stop: Any) -> None:
-    """SIGTERM and SIGINT set `stop` (a threading or multiprocessing Event)."""
+class StopRequested(Exception):
+    """Raised by the signal handler of `stop_on_signals(stop, interrupt=True)`."""
+
+
+def stop_on_signals(stop: Any, interrupt: bool = False) -> None:
+    """SIGTERM and SIGINT set `stop` (a threading or multiprocessing Event).
+
+    With `interrupt`, they also raise StopRequested in the main thread: for a phase that blocks
+    without looking at `stop` (an actor waiting up to --wait seconds for a learner's weights).
+    """
+    def handler(*_: Any) -> None:
+        stop.set()
+        if interrupt:
+            raise StopRequested
+
     for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: stop.set())
+        signal.signal(sig, handler)
 
 
 def _pin_threads(threads: int) -> None:
@@ -73,6 +86,40 @@ class _AnnotatingPublisher:
 
     def close(self) -> None:
         self.inner.close()
+
+
+class _AnnouncingCredits:
+    """A thread-safe CreditPublisher that also sends the merged allowances (maybe none) once a second
+    while nothing else went out.
+
+    An actor rebases its credit count on the first credits frame of a new learner process
+    (CreditGate's epoch). The Learner only publishes credits after it has received transitions,
+    so without this an actor that used up the allowance of a previous learner (before a restart
+    or `--resume`) and the new learner would wait for each other forever.
+    """
+
+    def __init__(self, inner: Any, every_s: float = 1.0) -> None:
+        self.inner = inner
+        self.every_s = every_s
+        self._lock = threading.Lock()
+        self._last = -float("inf")
+
+    def publish_credits(self, credits: dict[str, int]) -> None:
+        with self._lock:
+            self.inner.publish_credits(credits)
+            self._last = time.monotonic()
+
+    def announce_until(self, stop: Any) -> None:
+        """Run on a thread: the keep-alive sends, until `stop` is set."""
+        while not stop.wait(self.every_s / 2):
+            with self._lock:
+                if time.monotonic() - self._last >= self.every_s:
+                    self.inner.publish_credits({})
+                    self._last = time.monotonic()
+
+    def close(self) -> None:
+        with self._lock:
+            self.inner.close()
 
 
 def learner_main(cfg_dict: dict[str, Any], run_dir: str, listen: list[str], connect: list[str],
@@ -103,7 +150,7 @@ def learner_main(cfg_dict: dict[str, Any], run_dir: str, listen: list[str], conn
     with zenoh.open(make_config(mode, listen, connect, zenoh_config)) as session:
         stream = ZenohTransitionStream(session, cfg.name)  # actors' transitions and episodes -> ingest thread
         weights = _AnnotatingPublisher(ZenohWeightPublisher(session, cfg.name), {"env": dataclasses.asdict(env_cfg)})  # weights -> actors (+ queryable)
-        credits = ZenohCreditPublisher(session, cfg.name)  # flow control -> actors
+        credits = _AnnouncingCredits(ZenohCreditPublisher(session, cfg.name))  # flow control -> actors, at least once a second
         members = MembershipWatcher(session, cfg.name)  # liveliness: who joined, who left
         token = declare_alive(session, cfg.name, "learner", "learner")
         logger = MetricsLogger(out)
@@ -118,8 +165,10 @@ def learner_main(cfg_dict: dict[str, Any], run_dir: str, listen: list[str], conn
         eval_thread = threading.Thread(target=_evaluate_periodically, args=(evaluator, weights, learner, logger, stop),
                                        daemon=True, name="greedy-eval") if evaluator else None
         log.info("learner %s (%s) for run %s listening on %s", cfg.algo, cfg.profile, cfg.name, listen or connect)
+        announcer = threading.Thread(target=credits.announce_until, args=(stop,), daemon=True, name="credits-keepalive")
         code = EXIT_OK
         try:
+            announcer.start()
             if eval_thread:
                 eval_thread.start()
             learner.run(stop)
@@ -129,6 +178,7 @@ def learner_main(cfg_dict: dict[str, Any], run_dir: str, listen: list[str], conn
             code = EXIT_DIVERGED
         finally:
             stop.set()
+            announcer.join(timeout=5)
             if eval_thread:
                 eval_thread.join(timeout=60)
             if evaluator is not None and learner.updates > 0 and weights.latest is not None and code == EXIT_OK:
@@ -165,7 +215,7 @@ def learner_status(learner: Any, stream: Any, members: Any, evaluator: Any, run_
         actors.append({
             "id": sender, "alive": sender in alive, "host": c["host"], "pid": c["pid"],
             "last_heartbeat": c["last_seen"], "heartbeat_age_s": None if not c["last_seen"] else round(now - c["last_seen"], 3),
-            "env_steps_per_s": c["env_steps_per_s"], "policy_lag": mine.get("policy_lag"),
+            "env_steps_per_s": c["env_steps_per_s"], "policy_version": c["policy_version"], "policy_lag": mine.get("policy_lag"),
             "transitions": c["transitions"], "dropped": mine.get("dropped", 0), "missing": c["missing"],
             "frames_bad": c["frames_bad"], "restarts": c["restarts"],
         })
@@ -208,12 +258,19 @@ def actor_main(actor_id: str, connect: list[str], run: str, num_envs: int, seed:
         code = EXIT_OK
         try:
             log.info("%s: waiting for a learner on %s (run %s)", actor_id, connect, run)
-            actor.start()
+            stop_on_signals(stop, interrupt=True)  # fetching weights waits up to weights_timeout_s: a signal cuts it short
+            try:
+                if not stop.is_set():
+                    actor.start()
+            finally:
+                stop_on_signals(stop)
             while not stop.is_set():
                 actor.step(credit_timeout=0.5)
                 if hasattr(sink, "note_env_steps_per_s") and actor.env_steps_per_s:
                     sink.note_env_steps_per_s(actor.env_steps_per_s)
             actor.flush()
+        except StopRequested:
+            log.info("%s: stopped while waiting for a learner", actor_id)
         except TimeoutError as err:
             log.error("%s", err)
             code = EXIT_NO_LEARNER
