@@ -1,0 +1,490 @@
+"""`zenav experiment`: the paper's grid (§5), algorithms x rewards x seeds: train, evaluate, report.
+
+Every config trains on the `train` map with the same settings (profile, budget, shared TOML),
+its greedy learning curve on `sparse`; each finished checkpoint is then evaluated on the two
+unseen maps (§5.1), and one report covers them all. The layout under `out/`:
+
+    experiment.json                       the manifest: settings and each config's state (resumable)
+    runs/<algo>-<reward>-s<seed>/         training run dirs (latest.pt, metrics.jsonl, final_status.json)
+    eval/<map>/<algo>-<reward>-s<seed>/   evaluation dirs (episodes.json, summary.json, meta.json)
+    report/report.md                      deploy.report.write_report + a section across training seeds
+
+Resuming: a config whose training finished is never retrained, an evaluation that is already
+written for the current checkpoint is never redone; a training run cut off mid-way continues
+from its latest.pt (the learner resumes by itself when run_dir holds one) or starts again.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import datetime as _dt
+import hashlib
+import json
+import shutil
+import statistics
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from common.config import ConfigError
+from common.rewards import REWARD_NAMES
+from learner.config import ALGOS, PROFILES
+
+TRAIN_MAP = "train"
+"""Every config trains here (§5.1)."""
+LEARNING_CURVE_MAP = "sparse"
+"""The greedy learning curve during training is measured on this unseen map."""
+EVAL_MAPS = ("sparse", "cluttered")
+"""The unseen test maps (§5.1, Figure 7)."""
+EVAL_SEED = 0
+"""Seed of every evaluation (lidar noise): the same for all configs, so their episodes pair up."""
+TRANSPORTS = ("zenoh", "inproc")
+MANIFEST = "experiment.json"
+MANIFEST_VERSION = 1
+MIN_RESUME_SECONDS = 1.0
+"""A minutes budget with less than this left counts as spent."""
+
+
+class ExperimentError(ConfigError):
+    """An experiment that cannot run as asked (bad names, no budget, settings that differ from out/'s)."""
+
+
+@dataclass
+class ExperimentSpec:
+    """What `zenav experiment` runs; the CLI flags land here one to one."""
+
+    out: Path
+    """Experiment directory (resumable: rerun with the same settings to continue)."""
+    algos: tuple[str, ...] = ALGOS
+    """Learning algorithms, a subset of sac, td3, ddpg."""
+    rewards: tuple[str, ...] = REWARD_NAMES
+    """Reward functions, a subset of sparse, slam, dense."""
+    seeds: tuple[int, ...] = (0,)
+    """Training seeds; each (algo, reward) trains once per seed."""
+    profile: str = "paper"
+    """Network/batch profile: paper (Table 1, DESIGN: the experiment's default) or small."""
+    minutes: float | None = None
+    """Training budget per config in wall-clock minutes."""
+    steps: int | None = None
+    """Training budget per config in env steps (with minutes too: whichever comes first)."""
+    episodes: int = 64  # §4.2
+    """Evaluation episodes per test map."""
+    config: str | None = None
+    """A TOML ([run], [env], [algo], [learner], [actor]) applied to every config."""
+    transport: str = "zenoh"
+    """zenoh: learner + actor processes (deploy.launch); inproc: one process (deploy.train_inproc)."""
+    actors: int | None = None
+    """Actor processes per config (zenoh); None: the TOML's or one per free core."""
+
+    def validate(self) -> None:
+        """Raise ExperimentError with the reason when the spec cannot run."""
+        for kind, names, known in (("algo", self.algos, ALGOS), ("reward", self.rewards, REWARD_NAMES)):
+            if not names:
+                raise ExperimentError(f"no {kind}s given; choose from {', '.join(known)}")
+            unknown = [n for n in names if n not in known]
+            if unknown:
+                raise ExperimentError(f"unknown {kind}(s) {', '.join(map(repr, unknown))}; choose from {', '.join(known)}")
+        if not self.seeds:
+            raise ExperimentError("no seeds given")
+        if any(isinstance(s, bool) or not isinstance(s, int) for s in self.seeds):
+            raise ExperimentError(f"seeds must be integers, got {list(self.seeds)}")
+        if self.profile not in PROFILES:
+            raise ExperimentError(f"unknown profile {self.profile!r}; choose from {', '.join(PROFILES)}")
+        if self.transport not in TRANSPORTS:
+            raise ExperimentError(f"unknown transport {self.transport!r}; choose from {', '.join(TRANSPORTS)}")
+        if self.minutes is None and self.steps is None:
+            raise ExperimentError("no training budget: give minutes (--budget-minutes M) or steps (--steps N) per config")
+        if self.minutes is not None and not self.minutes > 0:
+            raise ExperimentError(f"minutes must be > 0, got {self.minutes}")
+        if self.steps is not None and self.steps < 1:
+            raise ExperimentError(f"steps must be >= 1, got {self.steps}")
+        if self.actors is not None and self.actors < 1:
+            raise ExperimentError(f"actors must be >= 1, got {self.actors}")
+        if self.episodes < 1:
+            raise ExperimentError(f"episodes must be >= 1, got {self.episodes}")
+        from common.maps import load_map
+
+        for map_name in EVAL_MAPS:
+            goals = load_map(map_name).goals
+            if goals is not None and self.episodes > len(goals):
+                raise ExperimentError(f"map {map_name} ships {len(goals)} goals; asked for {self.episodes} episodes")
+        if self.config is not None and not Path(self.config).is_file():
+            raise ExperimentError(f"{self.config}: no such config file")
+
+    def grid(self) -> list[ConfigKey]:
+        """Every (algo, reward, seed), duplicates dropped, in the given order."""
+        return [ConfigKey(a, r, s) for a in dict.fromkeys(self.algos) for r in dict.fromkeys(self.rewards)
+                for s in dict.fromkeys(self.seeds)]  # fmt: skip
+
+    def settings(self) -> dict[str, Any]:
+        """What every config of one experiment dir must share (a rerun with other values is refused)."""
+        text = Path(self.config).read_bytes() if self.config else b""
+        return {"profile": self.profile, "minutes": self.minutes, "steps": self.steps, "train_map": TRAIN_MAP,
+                "learning_curve_map": LEARNING_CURVE_MAP,
+                "config": str(self.config) if self.config else None,
+                "config_sha256": hashlib.sha256(text).hexdigest() if self.config else None}  # fmt: skip
+
+
+class ConfigKey(NamedTuple):
+    algo: str
+    reward: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        """The run and eval directory name, sac-dense-s0."""
+        return f"{self.algo}-{self.reward}-s{self.seed}"
+
+
+# ------------------------------------------------------------------------------------- manifest
+
+
+class Manifest:
+    """out/experiment.json: settings and, per config, its training state and evaluations.
+
+    Config entry: state (pending | training | trained | failed), run_dir, checkpoint, policy_version,
+    env_steps, updates, stop_reason, trained_s (training wall time credited so far, for a minutes
+    budget), attempt_started (epoch seconds of the running attempt), error, and evals: map ->
+    {dir, episodes, policy_version, success_rate, collision_rate, timeout_rate, wall_s}. Paths
+    are relative to out/. Written atomically, and only when something changed.
+    """
+
+    def __init__(self, out: Path, settings: dict[str, Any]) -> None:
+        self.path = out / MANIFEST
+        self._written = ""
+        if self.path.exists():
+            try:
+                data = json.loads(self.path.read_text())
+            except json.JSONDecodeError as err:
+                raise ExperimentError(f"{self.path}: not valid JSON ({err}); fix or remove it") from None
+            if data.get("version") != MANIFEST_VERSION:
+                raise ExperimentError(f"{self.path}: manifest version {data.get('version')}, expected {MANIFEST_VERSION}")
+            differ = {k: (data["settings"].get(k), v) for k, v in settings.items() if data["settings"].get(k) != v}
+            if differ:
+                details = "; ".join(f"{k}: {old!r} there, {new!r} now" for k, (old, new) in differ.items())
+                raise ExperimentError(f"{out} was started with other settings ({details}); rerun with the same "
+                                      "settings to continue it, or use a new --out")  # fmt: skip
+            self.data = data
+            self._written = self.path.read_text()
+        else:
+            self.data = {"version": MANIFEST_VERSION, "settings": settings, "configs": {}}
+
+    def entry(self, key: ConfigKey) -> dict[str, Any]:
+        return self.data["configs"].setdefault(key.name, {
+            "algo": key.algo, "reward": key.reward, "seed": key.seed, "state": "pending",
+            "run_dir": f"runs/{key.name}", "trained_s": 0.0, "attempts": 0, "evals": {},
+        })  # fmt: skip
+
+    def save(self) -> None:
+        text = json.dumps(self.data, indent=1, sort_keys=True, default=str)
+        if text == self._written:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_suffix(".json.tmp")
+        tmp.write_text(text)
+        tmp.replace(self.path)
+        self._written = text
+
+
+# ----------------------------------------------------------------------------------------- steps
+
+
+def run_config(spec: ExperimentSpec, key: ConfigKey, run_dir: Path, minutes: float | None):
+    """The RunConfig of one config: the shared TOML, then the experiment's fixed settings."""
+    from deploy.runconfig import load_run_config
+
+    return load_run_config(
+        spec.config, name=f"zenav-{key.name}", algo=key.algo, reward=key.reward, profile=spec.profile, seed=key.seed,
+        map=TRAIN_MAP, eval_map=LEARNING_CURVE_MAP, steps=spec.steps, minutes=minutes, run_dir=str(run_dir),
+        actors=spec.actors,
+    )
+
+
+def _checkpoint_counters(checkpoint: Path) -> tuple[dict[str, Any], int]:
+    """(the learner counters, the policy version) stored in a checkpoint."""
+    from actors.evaluate import load_policy
+
+    policy, config = load_policy(checkpoint)
+    return dict(config.get("counters") or {}), int(policy.version)
+
+
+def _mark_trained(entry: dict[str, Any], checkpoint: Path, stop_reason: str | None) -> None:
+    counters, version = _checkpoint_counters(checkpoint)
+    if entry.get("policy_version") != version or entry.get("env_steps") != counters.get("env_steps"):
+        entry["evals"] = {}  # another checkpoint: its evaluations are stale
+    entry.update(state="trained", checkpoint=str(Path(entry["run_dir"]) / "latest.pt"), policy_version=version,
+                 env_steps=counters.get("env_steps"), updates=counters.get("updates"), stop_reason=stop_reason,
+                 error=None, attempt_started=None)  # fmt: skip
+
+
+def train_config(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) -> bool:
+    """Train one config unless it is done; True if it is trained now. Raises KeyboardInterrupt when stopped."""
+    out = Path(spec.out)
+    entry = manifest.entry(key)
+    run_dir = out / entry["run_dir"]
+    checkpoint = run_dir / "latest.pt"
+    if entry["state"] == "trained" and checkpoint.is_file():
+        return True
+    if checkpoint.is_file():
+        # a killed attempt trained until its last checkpoint: credit that time to a minutes budget
+        started = entry.get("attempt_started")
+        if started is not None and checkpoint.stat().st_mtime > started:
+            entry["trained_s"] = float(entry.get("trained_s", 0.0)) + checkpoint.stat().st_mtime - started
+        counters, _ = _checkpoint_counters(checkpoint)
+        steps_done = spec.steps is not None and int(counters.get("env_steps", 0)) >= spec.steps
+        time_done = spec.minutes is not None and spec.minutes * 60 - entry["trained_s"] < MIN_RESUME_SECONDS
+        if steps_done or time_done:  # it reached its budget and was stopped before the manifest said so
+            _mark_trained(entry, checkpoint, "budget reached (found on resume)")
+            manifest.save()
+            return True
+    else:
+        if run_dir.exists():  # an attempt that left no checkpoint: start again from scratch
+            shutil.rmtree(run_dir)
+        entry["trained_s"] = 0.0
+        entry["evals"] = {}
+    minutes = None if spec.minutes is None else spec.minutes - entry["trained_s"] / 60
+    cfg = run_config(spec, key, run_dir, minutes)
+    entry.update(state="training", attempt_started=time.time(), attempts=int(entry.get("attempts", 0)) + 1, error=None)
+    manifest.save()
+    t0 = time.monotonic()
+    try:
+        if spec.transport == "inproc":
+            from deploy.train_inproc import train_inproc
+
+            status = train_inproc(cfg, progress=None)
+        else:
+            from deploy.launch import train_distributed
+
+            status = train_distributed(cfg, progress=None)
+    except KeyboardInterrupt:
+        entry["trained_s"] = float(entry["trained_s"]) + time.monotonic() - t0
+        entry["attempt_started"] = None
+        manifest.save()
+        raise
+    except Exception as err:  # one config failing (divergence, a foreign checkpoint) does not end the grid
+        entry.update(state="failed", error=f"{type(err).__name__}: {err}", attempt_started=None)
+        entry["trained_s"] = float(entry["trained_s"]) + time.monotonic() - t0
+        manifest.save()
+        return False
+    entry["trained_s"] = float(entry["trained_s"]) + time.monotonic() - t0
+    entry["attempt_started"] = None
+    interrupted = bool(status.get("interrupted")) or status.get("stop_reason") == "interrupted"
+    if interrupted:
+        entry["state"] = "training"  # unfinished: the next run continues from latest.pt
+        manifest.save()
+        raise KeyboardInterrupt
+    exitcode = status.get("learner_exitcode")
+    if exitcode not in (None, 0) or not checkpoint.is_file():
+        entry.update(state="failed", error=f"learner exit code {exitcode}, stop reason {status.get('stop_reason')!r}"
+                                           + ("" if checkpoint.is_file() else ", no latest.pt"))  # fmt: skip
+        manifest.save()
+        return False
+    _mark_trained(entry, checkpoint, status.get("stop_reason"))
+    entry["final_eval_success_rate"] = status.get("eval_success_rate")
+    manifest.save()
+    return True
+
+
+def _eval_is_current(out: Path, entry: dict[str, Any], map_name: str, episodes: int) -> bool:
+    from deploy.report import ReportError, load_eval_dir
+
+    record = entry["evals"].get(map_name)
+    if not record or record.get("episodes") != episodes or record.get("policy_version") != entry.get("policy_version"):
+        return False
+    try:
+        load_eval_dir(out / record["dir"])
+    except ReportError:
+        return False
+    return True
+
+
+def evaluate_config(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) -> None:
+    """Evaluate a trained config on each test map whose evaluation is missing or stale."""
+    from actors.evaluate import evaluate
+
+    out = Path(spec.out)
+    entry = manifest.entry(key)
+    for map_name in EVAL_MAPS:
+        if _eval_is_current(out, entry, map_name, spec.episodes):
+            continue
+        rel = f"eval/{map_name}/{key.name}"
+        summary = evaluate(out / entry["checkpoint"], map_name, spec.episodes, out / rel, seed=EVAL_SEED)
+        rates = summary["rates"]
+        entry["evals"][map_name] = {
+            "dir": rel, "episodes": summary["episodes"], "policy_version": entry["policy_version"],
+            "success_rate": rates["success"], "collision_rate": rates["collision"], "timeout_rate": rates["timeout"],
+            "wall_s": round(summary["wall_s"], 3),
+        }  # fmt: skip
+        manifest.save()
+
+
+# ---------------------------------------------------------------------------------------- report
+
+
+def seed_aggregate(manifest: Manifest, keys: list[ConfigKey]) -> list[dict[str, Any]]:
+    """Per (map, algo, reward): success rate over the training seeds (mean, std, min, max) and pooled."""
+    from common.metrics import wilson_interval
+    from deploy import paper_numbers
+
+    rows = []
+    for map_name in EVAL_MAPS:
+        for algo, reward in dict.fromkeys((k.algo, k.reward) for k in keys):
+            evals = [manifest.entry(k)["evals"][map_name] for k in keys
+                     if (k.algo, k.reward) == (algo, reward) and map_name in manifest.entry(k)["evals"]]  # fmt: skip
+            if not evals:
+                continue
+            rates = [e["success_rate"] for e in evals]
+            successes = sum(round(e["success_rate"] * e["episodes"]) for e in evals)
+            episodes = sum(e["episodes"] for e in evals)
+            low, high = wilson_interval(successes, episodes)
+            rows.append({
+                "map": map_name, "algo": algo, "reward": reward, "seeds": len(evals),
+                "mean": statistics.fmean(rates), "std": statistics.stdev(rates) if len(rates) > 1 else None,
+                "min": min(rates), "max": max(rates), "pooled_successes": successes, "pooled_episodes": episodes,
+                "pooled_ci_low": low, "pooled_ci_high": high,
+                "paper_pct": paper_numbers.success_rate_pct(algo, reward, map_name),
+            })  # fmt: skip
+    return rows
+
+
+def _pct(value: float | None) -> str:
+    return "–" if value is None else f"{100 * value:.1f}%"
+
+
+def _seed_section(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]:
+    from deploy.report import config_label
+
+    budget = " and ".join(([f"{spec.steps:,} env steps"] if spec.steps else []) + ([f"{spec.minutes:g} min"] if spec.minutes else []))
+    md = ["## Experiment: success rate across training seeds", "",
+          f"Profile `{spec.profile}`, budget {budget} per config on `{TRAIN_MAP}`, transport `{spec.transport}`, "
+          f"{spec.episodes} evaluation episodes per map (eval seed {EVAL_SEED}), training seeds "
+          f"{', '.join(map(str, dict.fromkeys(spec.seeds)))}. The sections above show each seed's checkpoint as its own "
+          "config (`[<algo>-<reward>-s<seed>]` when a config has several seeds); here the seeds are aggregated: mean "
+          "and sample std of the per-seed success rates, their range, and all seeds' episodes pooled with a 95 % Wilson "
+          "interval (the pooled interval ignores the between-seed variance, so it is optimistic).", ""]  # fmt: skip
+    header = ["Map", "Config", "Seeds", "Mean", "Std", "Min-max", "Pooled", "95% Wilson (pooled)", "Paper"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in rows:
+        cells = [r["map"], config_label(r["algo"], r["reward"]), str(r["seeds"]), _pct(r["mean"]), _pct(r["std"]),
+                 f"{_pct(r['min'])}-{_pct(r['max'])}", f"{r['pooled_successes']}/{r['pooled_episodes']}",
+                 f"[{_pct(r['pooled_ci_low'])}, {_pct(r['pooled_ci_high'])}]",
+                 "–" if r["paper_pct"] is None else f"{r['paper_pct']:.2f}%"]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return md + lines + [""]
+
+
+def write_experiment_report(spec: ExperimentSpec, manifest: Manifest, keys: list[ConfigKey]) -> Path:
+    """deploy.report.write_report over every evaluation, then the across-seeds section and tables."""
+    from deploy.report import write_report
+
+    out = Path(spec.out)
+    eval_dirs = [out / manifest.entry(k)["evals"][m]["dir"] for m in EVAL_MAPS for k in keys if m in manifest.entry(k)["evals"]]
+    train_dirs = [out / manifest.entry(k)["run_dir"] for k in keys
+                  if (out / manifest.entry(k)["run_dir"] / "metrics.jsonl").is_file()]  # fmt: skip
+    report_dir = out / "report"
+    report = write_report(eval_dirs, report_dir, train_dirs)
+    rows = seed_aggregate(manifest, keys)
+    with report.open("a") as fh:
+        fh.write("\n".join(_seed_section(spec, rows)) + "\n")
+    (report_dir / "seed_aggregate.json").write_text(json.dumps(rows, indent=1))
+    with (report_dir / "seed_aggregate.csv").open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["map"])
+        writer.writeheader()
+        writer.writerows(rows)
+    return report
+
+
+def _report_inputs(manifest: Manifest, keys: list[ConfigKey]) -> list[Any]:
+    """What the report is made of; an unchanged list means the report on disk is current."""
+    return [[k.name, m, e["evals"][m]["policy_version"], e["evals"][m]["episodes"], e.get("env_steps")]
+            for k in keys for e in [manifest.entry(k)] for m in EVAL_MAPS if m in e["evals"]]  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------ the driver
+
+
+def _say(message: str) -> None:
+    print(f"{time.strftime('%H:%M:%S')} {message}", flush=True)
+
+
+def _rates_text(entry: dict[str, Any]) -> str:
+    return ", ".join(f"{m} {_pct(entry['evals'][m]['success_rate'])}" if m in entry["evals"] else f"{m} –" for m in EVAL_MAPS)
+
+
+def _summary_table(spec: ExperimentSpec, manifest: Manifest, keys: list[ConfigKey], rows: list[dict[str, Any]]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from deploy.report import config_label
+
+    table = Table(title=f"zenav experiment {spec.out}: success rate on the unseen maps ({spec.episodes} episodes each)")
+    for column in ("Config", "Seed", "State", "Env steps", "Train s", *EVAL_MAPS):
+        table.add_column(column, justify="left" if column in ("Config", "State") else "right")
+    for k in keys:
+        e = manifest.entry(k)
+        state = e["state"] if not e.get("error") else f"{e['state']}: {e['error'][:60]}"
+        table.add_row(config_label(k.algo, k.reward), str(k.seed), state, f"{e.get('env_steps') or 0:,}",
+                      f"{e.get('trained_s', 0):.0f}",
+                      *[_pct(e["evals"][m]["success_rate"]) if m in e["evals"] else "–" for m in EVAL_MAPS])  # fmt: skip
+    if len(dict.fromkeys(spec.seeds)) > 1:
+        by_config = {(r["algo"], r["reward"], r["map"]): r for r in rows}
+        table.add_section()
+        for algo, reward in dict.fromkeys((k.algo, k.reward) for k in keys):
+            cells = []
+            for m in EVAL_MAPS:
+                r = by_config.get((algo, reward, m))
+                cells.append("–" if r is None else f"{_pct(r['mean'])} ± {_pct(r['std'])}")
+            table.add_row(config_label(algo, reward), "mean ± std", "", "", "", *cells)
+    Console().print(table)
+
+
+def run_experiment(spec: ExperimentSpec) -> Path:
+    """Train, evaluate and report every config of the grid (resumably); returns report.md's path."""
+    spec = dataclasses.replace(spec, out=Path(spec.out))
+    spec.validate()
+    keys = spec.grid()
+    spec.out.mkdir(parents=True, exist_ok=True)
+    manifest = Manifest(spec.out, spec.settings())
+    run_config(spec, keys[0], spec.out / "runs" / keys[0].name, spec.minutes)  # the shared TOML's errors, before any work
+    started = time.monotonic()
+    for index, key in enumerate(keys, 1):
+        entry = manifest.entry(key)
+        tag = f"[{index}/{len(keys)}] {key.name}"
+        todo_train = not (entry["state"] == "trained" and (spec.out / entry["run_dir"] / "latest.pt").is_file())
+        if not todo_train and all(_eval_is_current(spec.out, entry, m, spec.episodes) for m in EVAL_MAPS):
+            _say(f"{tag}: done already ({_rates_text(entry)})")
+            continue
+        t0 = time.monotonic()
+        if todo_train:
+            how = "resuming from latest.pt" if (spec.out / entry["run_dir"] / "latest.pt").is_file() else "training"
+            _say(f"{tag}: {how} ({spec.transport}, {spec.profile} profile)")
+        else:
+            _say(f"{tag}: evaluating")
+        if not train_config(spec, key, manifest):
+            _say(f"{tag}: FAILED after {time.monotonic() - t0:.0f} s: {entry.get('error')}")
+            continue
+        t_eval = time.monotonic()
+        evaluate_config(spec, key, manifest)
+        _say(f"{tag}: finished in {time.monotonic() - t0:.0f} s (eval {time.monotonic() - t_eval:.0f} s), "
+             f"{entry.get('env_steps') or 0:,} env steps; success {_rates_text(entry)}")  # fmt: skip
+    inputs = _report_inputs(manifest, keys)
+    if not inputs:
+        failed = [f"{k.name}: {manifest.entry(k).get('error')}" for k in keys]
+        raise ExperimentError("no config was trained and evaluated: " + "; ".join(failed))
+    report = spec.out / "report" / "report.md"
+    recorded = manifest.data.get("report") or {}
+    if recorded.get("inputs") != inputs or not report.is_file():
+        report = write_experiment_report(spec, manifest, keys)
+        manifest.data["report"] = {"inputs": inputs, "path": "report/report.md",
+                                   "written": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}  # fmt: skip
+        manifest.save()
+    _summary_table(spec, manifest, keys, seed_aggregate(manifest, keys))
+    failed = [k.name for k in keys if manifest.entry(k)["state"] != "trained"]
+    _say(f"experiment {spec.out}: {len(keys) - len(failed)}/{len(keys)} configs trained and evaluated in "
+         f"{time.monotonic() - started:.0f} s" + (f"; failed: {', '.join(failed)}" if failed else "") + f"; report {report}")
+    return report
+
+
+__all__ = ["ExperimentSpec", "ExperimentError", "ConfigKey", "run_experiment", "EVAL_MAPS", "TRAIN_MAP", "MANIFEST"]
