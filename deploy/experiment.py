@@ -147,7 +147,7 @@ class Manifest:
     Config entry: state (pending | training | trained | failed), run_dir, checkpoint, policy_version,
     env_steps, updates, stop_reason, trained_s (training wall time credited so far, for a minutes
     budget), attempt_started (epoch seconds of the running attempt), error, and evals: map ->
-    {dir, episodes, policy_version, success_rate, collision_rate, timeout_rate, wall_s}. Paths
+    {dir, episodes, policy_version, success_rate, collision_rate, timeout_rate, wall_s, written}. Paths
     are relative to out/. Written atomically, and only when something changed.
     """
 
@@ -212,7 +212,8 @@ def _checkpoint_counters(checkpoint: Path) -> tuple[dict[str, Any], int]:
 
 def _mark_trained(entry: dict[str, Any], checkpoint: Path, stop_reason: str | None) -> None:
     counters, version = _checkpoint_counters(checkpoint)
-    if entry.get("policy_version") != version or entry.get("env_steps") != counters.get("env_steps"):
+    identity = (version, counters.get("env_steps"), counters.get("updates"))
+    if (entry.get("policy_version"), entry.get("env_steps"), entry.get("updates")) != identity:
         entry["evals"] = {}  # another checkpoint: its evaluations are stale
     entry.update(state="trained", checkpoint=str(Path(entry["run_dir"]) / "latest.pt"), policy_version=version,
                  env_steps=counters.get("env_steps"), updates=counters.get("updates"), stop_reason=stop_reason,
@@ -270,12 +271,14 @@ def train_config(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) -> bo
         return False
     entry["trained_s"] = float(entry["trained_s"]) + time.monotonic() - t0
     entry["attempt_started"] = None
-    interrupted = bool(status.get("interrupted")) or status.get("stop_reason") == "interrupted"
-    if interrupted:
+    # the learner's own stop reason tells a finished budget ("... reached") from a stop by Ctrl-C; the
+    # supervisor's `interrupted` flag is also set when the learner ends by itself, so it is not used
+    exitcode = status.get("learner_exitcode")
+    budget_done = "reached" in str(status.get("stop_reason") or "")
+    if exitcode in (None, 0) and not budget_done:
         entry["state"] = "training"  # unfinished: the next run continues from latest.pt
         manifest.save()
         raise KeyboardInterrupt
-    exitcode = status.get("learner_exitcode")
     if exitcode not in (None, 0) or not checkpoint.is_file():
         entry.update(state="failed", error=f"learner exit code {exitcode}, stop reason {status.get('stop_reason')!r}"
                                            + ("" if checkpoint.is_file() else ", no latest.pt"))  # fmt: skip
@@ -315,7 +318,7 @@ def evaluate_config(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) ->
         entry["evals"][map_name] = {
             "dir": rel, "episodes": summary["episodes"], "policy_version": entry["policy_version"],
             "success_rate": rates["success"], "collision_rate": rates["collision"], "timeout_rate": rates["timeout"],
-            "wall_s": round(summary["wall_s"], 3),
+            "wall_s": round(summary["wall_s"], 3), "written": round(time.time(), 3),
         }  # fmt: skip
         manifest.save()
 
@@ -398,7 +401,7 @@ def write_experiment_report(spec: ExperimentSpec, manifest: Manifest, keys: list
 
 def _report_inputs(manifest: Manifest, keys: list[ConfigKey]) -> list[Any]:
     """What the report is made of; an unchanged list means the report on disk is current."""
-    return [[k.name, m, e["evals"][m]["policy_version"], e["evals"][m]["episodes"], e.get("env_steps")]
+    return [[k.name, m, e["evals"][m]["dir"], e["evals"][m].get("written"), e["evals"][m]["episodes"]]
             for k in keys for e in [manifest.entry(k)] for m in EVAL_MAPS if m in e["evals"]]  # fmt: skip
 
 

@@ -1,0 +1,166 @@
+"""`zenav experiment` end to end on a tiny budget: every config trained and evaluated, a report, resuming."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import socket
+import time
+from pathlib import Path
+
+import pytest
+
+from deploy.cli import main
+from deploy.experiment import EVAL_MAPS, MANIFEST, ExperimentError, ExperimentSpec, run_experiment
+
+pytestmark = pytest.mark.timeout(240)
+
+TINY_TOML = """
+[run]
+envs_per_actor = 4
+eval_every_steps = 0
+eval_episodes = 4
+[env]
+max_steps = 40
+[algo]
+hidden = [32, 32]
+batch_size = 32
+learning_starts = 64
+bf16 = false
+threads = 1
+[learner]
+checkpoint_every_s = 0
+samples_per_insert_tolerance = 16
+"""
+"""Seconds per config on two shared cores: small networks, short episodes, updates kept at one per env step."""
+
+ALGOS = ("sac", "td3", "ddpg")
+REWARDS = ("sparse", "slam", "dense")
+SEEDS = (0, 1)
+NAMES = [f"{a}-{r}-s{s}" for a in ALGOS for r in REWARDS for s in SEEDS]
+
+
+def tiny_spec(out: Path, toml: Path, **changes) -> ExperimentSpec:
+    settings = dict(out=out, algos=ALGOS, rewards=REWARDS, seeds=SEEDS, profile="small", minutes=None, steps=300,
+                    episodes=4, config=str(toml), transport="inproc", actors=None)
+    settings.update(changes)
+    return ExperimentSpec(**settings)
+
+
+@pytest.fixture(scope="module")
+def toml(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("cfg") / "tiny.toml"
+    path.write_text(TINY_TOML)
+    return path
+
+
+@pytest.fixture(scope="module")
+def experiment(tmp_path_factory, toml) -> tuple[Path, Path]:
+    out = tmp_path_factory.mktemp("exp") / "grid"
+    report = run_experiment(tiny_spec(out, toml))
+    return out, report
+
+
+def manifest(out: Path) -> dict:
+    return json.loads((out / MANIFEST).read_text())
+
+
+def mtimes(out: Path) -> dict[str, float]:
+    files = [*out.glob("runs/*/latest.pt"), *out.glob("eval/*/*/episodes.json"), out / "report" / "report.md"]
+    return {str(p.relative_to(out)): p.stat().st_mtime_ns for p in files}
+
+
+def test_every_config_is_trained_and_evaluated_on_both_maps(experiment) -> None:
+    out, report = experiment
+    configs = manifest(out)["configs"]
+    assert sorted(configs) == sorted(NAMES)
+    for name, entry in configs.items():
+        assert entry["state"] == "trained", (name, entry.get("error"))
+        assert entry["env_steps"] >= 300 and (out / entry["checkpoint"]).is_file()
+        assert json.loads((out / "runs" / name / "config.json").read_text())["map"] == "train"
+        for map_name in EVAL_MAPS:
+            meta = json.loads((out / "eval" / map_name / name / "meta.json").read_text())
+            assert (meta["map"], meta["episodes"], f"{meta['algo']}-{meta['reward']}") == (map_name, 4, name.rsplit("-", 1)[0])
+            assert entry["evals"][map_name]["episodes"] == 4
+    assert report == out / "report" / "report.md" and report.is_file()
+    text = report.read_text()
+    assert "## 1. Success rate" in text and "configs were not evaluated" not in text  # the full 3 x 3 grid, both maps
+    assert "| sparse | SAC-Dense [sac-dense-s1] | 4 |" in text  # each seed is its own row in write_report's tables
+    assert "## Experiment: success rate across training seeds" in text
+    assert "| cluttered | DDPG-Sparse | 2 |" in text  # ... and aggregated over the two seeds here
+    rows = json.loads((out / "report" / "seed_aggregate.json").read_text())
+    assert len(rows) == len(EVAL_MAPS) * len(ALGOS) * len(REWARDS) and all(r["pooled_episodes"] == 8 for r in rows)
+
+
+def test_a_second_run_does_no_work(experiment, toml) -> None:
+    out, report = experiment
+    before, files = (out / MANIFEST).read_text(), mtimes(out)
+    started = time.monotonic()
+    assert run_experiment(tiny_spec(out, toml)) == report
+    assert time.monotonic() - started < 10
+    assert (out / MANIFEST).read_text() == before
+    assert mtimes(out) == files
+
+
+def test_a_partial_experiment_is_completed_by_a_rerun(experiment, toml, tmp_path) -> None:
+    out = tmp_path / "grid"
+    shutil.copytree(experiment[0], out)
+    files = mtimes(out)
+    shutil.rmtree(out / "eval" / "cluttered" / "sac-dense-s1")  # an evaluation that was never written
+    data = manifest(out)
+    data["configs"]["ddpg-sparse-s0"]["state"] = "training"  # killed after its final checkpoint
+    data["configs"]["ddpg-dense-s1"]["state"] = "training"  # killed before its first checkpoint
+    (out / "runs" / "ddpg-dense-s1" / "latest.pt").unlink()
+    (out / MANIFEST).write_text(json.dumps(data))
+    run_experiment(tiny_spec(out, toml))
+    configs = manifest(out)["configs"]
+    assert all(entry["state"] == "trained" for entry in configs.values())
+    assert all(set(entry["evals"]) == set(EVAL_MAPS) for entry in configs.values())
+    assert (out / "eval" / "cluttered" / "sac-dense-s1" / "episodes.json").is_file()
+    assert configs["ddpg-dense-s1"]["attempts"] == 2 and configs["ddpg-sparse-s0"]["attempts"] == 1
+    after = mtimes(out)
+    changed = {path for path in files if after.get(path) != files[path]}
+    assert changed == {"runs/ddpg-dense-s1/latest.pt", "eval/sparse/ddpg-dense-s1/episodes.json",
+                       "eval/cluttered/ddpg-dense-s1/episodes.json", "eval/cluttered/sac-dense-s1/episodes.json",
+                       "report/report.md"}  # fmt: skip
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"algos": ("sac", "ppo")}, "unknown algo.*'ppo'"),
+    ({"rewards": ("shaped",)}, "unknown reward.*'shaped'"),
+    ({"steps": None, "minutes": None}, "no training budget"),
+    ({"steps": 0}, "steps must be >= 1"),
+    ({"episodes": 65}, "ships 64 goals"),
+    ({"transport": "mpi"}, "unknown transport"),
+])  # fmt: skip
+def test_bad_input_is_refused_before_any_work(tmp_path, toml, changes, message) -> None:
+    with pytest.raises(ExperimentError, match=message):
+        run_experiment(tiny_spec(tmp_path / "x", toml, **changes))
+    assert not (tmp_path / "x").exists()
+
+
+def test_other_settings_on_the_same_dir_are_refused(experiment, toml) -> None:
+    out, _ = experiment
+    before = (out / MANIFEST).read_text()
+    with pytest.raises(ExperimentError, match="other settings.*steps: 300 there, 500 now"):
+        run_experiment(tiny_spec(out, toml, steps=500))
+    assert (out / MANIFEST).read_text() == before
+
+
+def test_cli_reports_bad_names(tmp_path, capsys) -> None:
+    assert main(["experiment", "--out", str(tmp_path / "x"), "--algos", "sac,ppo", "--steps", "10"]) == 2
+    assert "unknown algo" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_zenoh_transport(tmp_path, toml) -> None:
+    with socket.socket() as sock:  # a free loopback port, so parallel runs do not meet
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    config = tmp_path / "zenoh.toml"
+    config.write_text(TINY_TOML.replace("[run]", f'[run]\nlisten = "tcp/127.0.0.1:{port}"', 1))
+    out = tmp_path / "z"
+    report = run_experiment(tiny_spec(out, config, algos=("td3",), rewards=("slam",), seeds=(0,), transport="zenoh", actors=1))
+    entry = manifest(out)["configs"]["td3-slam-s0"]
+    assert entry["state"] == "trained" and "reached" in entry["stop_reason"] and set(entry["evals"]) == set(EVAL_MAPS)
+    assert (out / "runs" / "td3-slam-s0" / "logs" / "actor-0.log").exists() and report.is_file()
