@@ -145,15 +145,22 @@ def cmd_train(args: argparse.Namespace) -> int:
 def _print_summary(status: dict) -> None:
     rate = status.get("recent_success_rate")
     eval_rate = status.get("eval_success_rate")
-    print(f"run directory: {status.get('run_dir')}")
+    run_dir = Path(str(status.get("run_dir")))
+    reason = status.get("stop_reason") or "stopped"
+    if status.get("interrupted"):
+        reason = f"interrupted: {reason}"
+    print(f"run directory: {run_dir}")
     print(f"  env steps {status.get('env_steps', 0):,}, updates {status.get('updates', 0):,}, "
-          f"episodes {status.get('episodes', {}).get('total', 0):,}, wall {status.get('wall_s', 0):.0f} s"
-          f" ({status.get('stop_reason') or 'stopped'})")
+          f"episodes {status.get('episodes', {}).get('total', 0):,}, wall {status.get('wall_s', 0):.0f} s ({reason})")
     if rate is not None:
         print(f"  recent training success rate {rate:.1%}")
     if eval_rate is not None:
         print(f"  greedy success rate on the eval map {eval_rate:.1%}")
-    print(f"  checkpoint: {Path(str(status.get('run_dir'))) / 'latest.pt'}; metrics: metrics.jsonl and TensorBoard events")
+    if status.get("learner_exitcode") not in (None, 0):
+        print(f"  the learner exited with code {status['learner_exitcode']}: see {run_dir / 'logs' / 'learner.log'}")
+    checkpoint = run_dir / "latest.pt"
+    print(f"  checkpoint: {checkpoint if checkpoint.exists() else 'none written'}; "
+          "metrics: metrics.jsonl and TensorBoard events")
 
 
 def cmd_learner(args: argparse.Namespace) -> int:

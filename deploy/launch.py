@@ -13,7 +13,10 @@ import json
 import logging
 import multiprocessing as mp
 import signal
+import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +26,24 @@ from deploy.runconfig import RunConfig, default_run_dir
 log = logging.getLogger("zenav.launch")
 
 SPAWN = mp.get_context("spawn")  # Zenoh's rule: never fork a process that may hold a session
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+LEARNER_GRACE_S = 150.0
+"""How long the learner may take, once told to stop, for its final checkpoint, evaluation and status."""
+ACTOR_GRACE_S = 10.0
+"""How long an actor may take to stop once the learner is done (then SIGTERM, then SIGKILL)."""
+
+
+@contextmanager
+def _children_ignore_sigint() -> Iterator[None]:
+    """Children started inside inherit SIGINT ignored, so Ctrl-C at the terminal (which signals the
+    whole process group) cannot kill one half-started with a KeyboardInterrupt; the supervisor
+    owns Ctrl-C and stops them through the stop event. Each process's own handler still sets its
+    stop event once installed."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def two_core_settings(cfg: RunConfig) -> RunConfig:
@@ -33,6 +54,19 @@ def two_core_settings(cfg: RunConfig) -> RunConfig:
     )
 
 
+def _learner_process(*args: Any, **kwargs: Any) -> None:
+    """learner_main in a child process, its return value as the exit code (the supervisor reads it)."""
+    from deploy.processes import learner_main
+
+    sys.exit(learner_main(*args, **kwargs))
+
+
+def _actor_process(*args: Any, **kwargs: Any) -> None:
+    from deploy.processes import actor_main
+
+    sys.exit(actor_main(*args, **kwargs))
+
+
 class Supervisor:
     def __init__(self, cfg: RunConfig, run_dir: Path, zenoh_config: str | None = None, progress: bool | None = None) -> None:
         self.cfg = cfg
@@ -40,35 +74,35 @@ class Supervisor:
         self.zenoh_config = zenoh_config
         self.progress = progress
         self.stop = SPAWN.Event()
+        self.interrupted = False
+        """A signal (Ctrl-C, SIGTERM) stopped the run, not the end of the budget."""
         self.learner: Any = None
         self.actors: dict[str, Any] = {}
         self.restarts: dict[str, int] = {}
         self.events: list[str] = []
 
     def _start_learner(self) -> None:
-        from deploy.processes import learner_main
-
         self.learner = SPAWN.Process(
-            target=learner_main, name="zenav-learner",
+            target=_learner_process, name="zenav-learner",
             args=(self.cfg.to_dict(), str(self.run_dir), [self.cfg.listen], [], self.zenoh_config),
             kwargs={"stop": self.stop, "console_level": logging.WARNING},
         )
-        self.learner.start()
+        with _children_ignore_sigint():
+            self.learner.start()
 
     def _start_actor(self, index: int) -> None:
-        from deploy.processes import actor_main
-
         actor_id = f"actor-{index}"
         restarts = self.restarts.get(actor_id, 0)
         proc = SPAWN.Process(
-            target=actor_main, name=f"zenav-{actor_id}",
+            target=_actor_process, name=f"zenav-{actor_id}",
             args=(actor_id, [self.cfg.listen], self.cfg.name, self.cfg.envs_per_actor,
                   self.cfg.seed + 1000 * (index + 1) + 100_000 * restarts, self.zenoh_config),
             kwargs={"env": dataclasses.asdict(self.cfg.env_config()), "steps_per_publish": self.cfg.steps_per_publish,
                     "threads": 1, "stop": self.stop, "log_file": str(self.run_dir / "logs" / f"{actor_id}.log"),
                     "console_level": logging.WARNING},
         )
-        proc.start()
+        with _children_ignore_sigint():
+            proc.start()
         self.actors[actor_id] = proc
 
     def _note(self, message: str) -> None:
@@ -84,8 +118,7 @@ class Supervisor:
         (self.run_dir / "config.json").write_text(json.dumps(self.cfg.to_dict(), indent=1))
         n_actors = self.cfg.resolved_actors()
         max_steps, max_seconds = self.cfg.budget()
-        interrupted = False
-        previous = signal.signal(signal.SIGINT, lambda *_: self.stop.set())
+        previous = {sig: signal.signal(sig, self._on_signal) for sig in STOP_SIGNALS}
         status: dict[str, Any] = {}
         t0 = time.monotonic()
         try:
@@ -95,12 +128,7 @@ class Supervisor:
             # the supervisor's own session, a client of the learner, only asks for status
             with zenoh.open(make_config("peer", [], [self.cfg.listen], self.zenoh_config)) as session, \
                     TrainProgress(max_steps, max_seconds, enabled=self.progress) as bar:
-                while True:
-                    if self.stop.is_set():
-                        interrupted = True
-                        break
-                    if not self.learner.is_alive():
-                        break
+                while not self.stop.is_set() and self.learner.is_alive():  # the learner sets stop when its budget is spent
                     for actor_id, proc in list(self.actors.items()):
                         if not proc.is_alive() and not self.stop.is_set():
                             self.restarts[actor_id] = self.restarts.get(actor_id, 0) + 1
@@ -111,26 +139,33 @@ class Supervisor:
                         status = got
                         bar.update(status)
                     time.sleep(0.5)
-                if self.learner.is_alive() or interrupted:
-                    self.stop.set()
-                # the learner writes its final checkpoint and status itself; give it time to
-                self.learner.join(timeout=120)
+                self.stop.set()
         finally:
             self.stop.set()
             self._shutdown()
-            signal.signal(signal.SIGINT, previous)
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         final_path = self.run_dir / "final_status.json"
         final = json.loads(final_path.read_text()) if final_path.exists() else status
-        final.update(run_dir=str(self.run_dir), wall_s=time.monotonic() - t0, interrupted=interrupted,
+        final.update(run_dir=str(self.run_dir), wall_s=time.monotonic() - t0, interrupted=self.interrupted,
                      learner_exitcode=self.learner.exitcode if self.learner else None,
                      actor_restarts=dict(self.restarts), supervisor_events=self.events)
         final_path.write_text(json.dumps(final, indent=1, default=str))
         return final
 
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        if not self.interrupted:
+            log.warning("%s: stopping the run (final checkpoint first)", signal.Signals(signum).name)
+        self.interrupted = True
+        self.stop.set()
+
     def _shutdown(self) -> None:
-        """Every child ends: politely (the stop event), then SIGTERM, then SIGKILL. None is left behind."""
+        """Every child ends: politely (the stop event; the learner first, as it writes the final checkpoint
+        and status), then SIGTERM, then SIGKILL. None is left behind."""
+        if self.learner is not None:
+            self.learner.join(timeout=LEARNER_GRACE_S)
         procs = [p for p in [self.learner, *self.actors.values()] if p is not None]
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + ACTOR_GRACE_S
         for proc in procs:
             proc.join(timeout=max(0.1, deadline - time.monotonic()))
         for proc in procs:

@@ -61,6 +61,44 @@ def stop_on_signals(stop: Any, interrupt: bool = False) -> None:
         signal.signal(sig, handler)
 
 
+def watch_stop(stop: Any, starting: threading.Event | None = None) -> None:
+    """A thread that SIGTERMs this process (whose handler then stops it like any SIGTERM) when
+
+    - the parent dies, in a process started by multiprocessing (`zenav train`'s supervisor, tests),
+      so a supervisor killed with SIGKILL leaves no orphan behind;
+    - `stop` is set by someone else while `starting` is set: an actor waiting for weights does not
+      look at `stop`, but a signal cuts its wait short.
+    """
+    import multiprocessing
+
+    parent = multiprocessing.parent_process()
+    if parent is None and starting is None:
+        return
+
+    def watch() -> None:
+        while True:
+            if parent is not None and not parent.is_alive():
+                log.warning("parent process %s is gone; stopping", parent.pid)
+                break
+            if starting is not None and starting.is_set() and stop.is_set():
+                break
+            time.sleep(0.5)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, daemon=True, name="stop-watch").start()
+
+
+def open_session(config: Any, role: str, endpoints: list[str]) -> Any:
+    """zenoh.open(config), or None with one clear log line when it fails (a port in use, a bad endpoint)."""
+    import zenoh
+
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as err:
+        log.error("%s: cannot open a Zenoh session on %s: %s", role, endpoints, err)
+        return None
+
+
 def _pin_threads(threads: int) -> None:
     import torch
 
@@ -125,14 +163,13 @@ class _AnnouncingCredits:
 def learner_main(cfg_dict: dict[str, Any], run_dir: str, listen: list[str], connect: list[str],
                  zenoh_config: str | None, mode: str = "peer", stop: Any = None, console_level: int = logging.INFO) -> int:
     """The learner process: ingest over Zenoh, updates, weights, credits, status, checkpoints."""
-    import zenoh
-
     from common.config import from_dict
     from deploy.greedy_eval import GreedyEvaluator
     from deploy.runconfig import RunConfig
     from deploy.zenoh_transport import (MembershipWatcher, StatusServer, ZenohCreditPublisher, ZenohTransitionStream,
                                         ZenohWeightPublisher, declare_alive, make_config)
     from learner.algorithms import DivergenceError, make_algorithm
+    from learner.checkpoint import CheckpointError
     from learner.metrics_log import MetricsLogger
     from learner.replay import ReplayBuffer
     from learner.service import Learner
@@ -142,12 +179,16 @@ def learner_main(cfg_dict: dict[str, Any], run_dir: str, listen: list[str], conn
     setup_logging(out / "logs" / "learner.log", console_level=console_level)
     stop = stop if stop is not None else threading.Event()
     stop_on_signals(stop)
+    watch_stop(stop)
     algo_cfg = cfg.algo_config()
     _pin_threads(algo_cfg.threads or (1 if cfg.two_core else 0))
     max_steps, max_seconds = cfg.budget()
     service_cfg = dataclasses.replace(cfg.learner, max_env_steps=max_steps, max_seconds=max_seconds)
     env_cfg = cfg.env_config()
-    with zenoh.open(make_config(mode, listen, connect, zenoh_config)) as session:
+    session = open_session(make_config(mode, listen, connect, zenoh_config), "learner", listen or connect)
+    if session is None:
+        return EXIT_ERROR
+    with session:
         stream = ZenohTransitionStream(session, cfg.name)  # actors' transitions and episodes -> ingest thread
         weights = _AnnotatingPublisher(ZenohWeightPublisher(session, cfg.name), {"env": dataclasses.asdict(env_cfg)})  # weights -> actors (+ queryable)
         credits = _AnnouncingCredits(ZenohCreditPublisher(session, cfg.name))  # flow control -> actors, at least once a second
@@ -157,8 +198,16 @@ def learner_main(cfg_dict: dict[str, Any], run_dir: str, listen: list[str], conn
         learner = Learner(algo_cfg, service_cfg, make_algorithm(algo_cfg), ReplayBuffer(algo_cfg.buffer_size, OBS_DIM, ACT_DIM, seed=cfg.seed),
                           stream, weights, credits, logger, out,
                           run_config={"env": dataclasses.asdict(env_cfg), "run": cfg.to_dict()})
-        if learner.resume():
-            log.info("resumed from %s/latest.pt at %d env steps", out, learner.env_steps)
+        try:
+            if learner.resume():
+                log.info("resumed from %s/latest.pt at %d env steps", out, learner.env_steps)
+        except CheckpointError as err:
+            log.error("cannot resume from %s: %s", out / "latest.pt", err)
+            for part in (stream, weights, credits, members):
+                part.close()
+            token.undeclare()
+            logger.close()
+            return EXIT_ERROR
         evaluator = GreedyEvaluator(cfg) if cfg.eval_every_steps > 0 else None
         status = lambda: learner_status(learner, stream, members, evaluator, out)  # noqa: E731
         server = StatusServer(session, cfg.name, status)  # zenav/<run>/status -> JSON
@@ -176,6 +225,9 @@ def learner_main(cfg_dict: dict[str, Any], run_dir: str, listen: list[str], conn
         except DivergenceError as err:
             log.error("training diverged: %s", err)
             code = EXIT_DIVERGED
+        except Exception:  # into learner.log too, not only the console
+            log.exception("learner failed")
+            code = EXIT_ERROR
         finally:
             stop.set()
             announcer.join(timeout=5)
@@ -237,8 +289,6 @@ def actor_main(actor_id: str, connect: list[str], run: str, num_envs: int, seed:
                stop: Any = None, log_file: str | None = None, mode: str = "peer", weights_timeout_s: float = 600.0,
                console_level: int = logging.INFO) -> int:
     """One actor process: K envs, local policy, transitions out over Zenoh."""
-    import zenoh
-
     from actors.actor import Actor, ActorConfig
     from common.config import from_dict
     from common.sim import EnvConfig
@@ -247,9 +297,14 @@ def actor_main(actor_id: str, connect: list[str], run: str, num_envs: int, seed:
     setup_logging(Path(log_file) if log_file else None, console_level=console_level)
     stop = stop if stop is not None else threading.Event()
     stop_on_signals(stop)
+    starting = threading.Event()
+    watch_stop(stop, starting)
     _pin_threads(threads)
     env_cfg = from_dict(EnvConfig, env, "env settings") if env else None
-    with zenoh.open(make_config(mode, [], connect, zenoh_config)) as session:
+    session = open_session(make_config(mode, [], connect, zenoh_config), actor_id, connect)
+    if session is None:
+        return EXIT_ERROR
+    with session:
         token = declare_alive(session, run, "actor", actor_id)  # membership: the learner sees us join/leave
         sink = ZenohTransitionSink(session, run, actor_id)  # transitions/episodes -> learner; credits <- learner
         weights = ZenohWeightSource(session, run)  # weights <- learner (get, then subscription)
@@ -259,10 +314,12 @@ def actor_main(actor_id: str, connect: list[str], run: str, num_envs: int, seed:
         try:
             log.info("%s: waiting for a learner on %s (run %s)", actor_id, connect, run)
             stop_on_signals(stop, interrupt=True)  # fetching weights waits up to weights_timeout_s: a signal cuts it short
+            starting.set()
             try:
                 if not stop.is_set():
                     actor.start()
             finally:
+                starting.clear()
                 stop_on_signals(stop)
             while not stop.is_set():
                 actor.step(credit_timeout=0.5)
@@ -284,14 +341,15 @@ def actor_main(actor_id: str, connect: list[str], run: str, num_envs: int, seed:
 
 def router_main(listen: list[str], zenoh_config: str | None, stop: Any = None) -> int:
     """A Zenoh router for multi-host runs: actors and learner connect to it."""
-    import zenoh
-
     from deploy.zenoh_transport import make_config
 
     setup_logging()
     stop = stop if stop is not None else threading.Event()
     stop_on_signals(stop)
-    with zenoh.open(make_config("router", listen, [], zenoh_config)):
+    session = open_session(make_config("router", listen, [], zenoh_config), "router", listen)
+    if session is None:
+        return EXIT_ERROR
+    with session:
         log.info("zenoh router listening on %s; Ctrl-C to stop", listen or "tcp/0.0.0.0:7447")
         while not stop.is_set():
             stop.wait(0.5)

@@ -322,6 +322,39 @@ def test_train_two_core_end_to_end(tmp_path) -> None:
     assert list(run_dir.glob("events.out.tfevents.*"))
     final = read_json(run_dir / "final_status.json")
     assert final["env_steps"] >= 1500 and final["updates"] > 0 and final["learner_exitcode"] == 0
+    assert final["interrupted"] is False and final["stop_reason"].startswith("max_env_steps")
     assert final["missing_transitions"] == 0
     assert len(tree.seen) >= 2  # the learner and the actor ran as processes of their own
+    assert tree.survivors() == []
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_ctrl_c_stops_zenav_train_cleanly(tmp_path) -> None:
+    """SIGINT to the whole process group, as a terminal's Ctrl-C: a final checkpoint, no traceback, nothing left."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    run_dir = tmp_path / "run"
+    proc = zenav("train", "--config", str(write_config(tmp_path)), "--two-core", "--minutes", "10", "--run", "sysint",
+                 "--listen", endpoint, "--run-dir", str(run_dir), "--no-progress")
+    tree = ProcessTree(proc.pid)
+    probe = StatusProbe(endpoint, "sysint")
+    try:
+        running = wait_for(lambda: (probe() or {}).get("updates", 0) > 0, timeout=90)
+        assert running, "training never started"
+        tree.record()
+        os.killpg(proc.pid, signal.SIGINT)
+        started = time.monotonic()
+        out, err = proc.communicate(timeout=90)
+        stopped_in = time.monotonic() - started
+    finally:
+        probe.close()
+        tree.stop()
+        kill_tree(proc, tree)
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err, err
+    assert stopped_in < 60
+    final = read_json(run_dir / "final_status.json")
+    assert final["interrupted"] is True and final["stop_reason"] == "stop requested"
+    assert final["updates"] > 0 and (run_dir / "latest.pt").exists()
+    assert "interrupted" in out
     assert tree.survivors() == []
