@@ -469,7 +469,16 @@ def run_experiment(spec: ExperimentSpec) -> Path:
             _say(f"{tag}: FAILED after {time.monotonic() - t0:.0f} s: {entry.get('error')}")
             continue
         t_eval = time.monotonic()
-        evaluate_config(spec, key, manifest)
+        try:
+            evaluate_config(spec, key, manifest)
+        except Exception as err:  # e.g. a TOML whose env the checkpoint's policy does not fit; a rerun tries again
+            entry["error"] = f"evaluation: {type(err).__name__}: {err}"
+            manifest.save()
+            _say(f"{tag}: evaluation FAILED: {entry['error']}")
+            continue
+        if entry.get("error"):
+            entry["error"] = None
+            manifest.save()
         _say(f"{tag}: finished in {time.monotonic() - t0:.0f} s (eval {time.monotonic() - t_eval:.0f} s), "
              f"{entry.get('env_steps') or 0:,} env steps; success {_rates_text(entry)}")  # fmt: skip
     inputs = _report_inputs(manifest, keys)
@@ -484,7 +493,7 @@ def run_experiment(spec: ExperimentSpec) -> Path:
                                    "written": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}  # fmt: skip
         manifest.save()
     _summary_table(spec, manifest, keys, seed_aggregate(manifest, keys))
-    failed = [k.name for k in keys if manifest.entry(k)["state"] != "trained"]
+    failed = [k.name for k in keys if manifest.entry(k)["state"] != "trained" or set(manifest.entry(k)["evals"]) != set(EVAL_MAPS)]
     _say(f"experiment {spec.out}: {len(keys) - len(failed)}/{len(keys)} configs trained and evaluated in "
          f"{time.monotonic() - started:.0f} s" + (f"; failed: {', '.join(failed)}" if failed else "") + f"; report {report}")
     return report

@@ -164,3 +164,49 @@ def test_zenoh_transport(tmp_path, toml) -> None:
     entry = manifest(out)["configs"]["td3-slam-s0"]
     assert entry["state"] == "trained" and "reached" in entry["stop_reason"] and set(entry["evals"]) == set(EVAL_MAPS)
     assert (out / "runs" / "td3-slam-s0" / "logs" / "actor-0.log").exists() and report.is_file()
+
+
+def test_minutes_budget_counts_the_killed_attempt(tmp_path, toml) -> None:
+    out = tmp_path / "m"
+    spec = tiny_spec(out, toml, algos=("sac",), rewards=("dense",), seeds=(0,), steps=None, minutes=0.05)
+    run_experiment(spec)
+    entry = manifest(out)["configs"]["sac-dense-s0"]
+    assert entry["state"] == "trained" and "max_seconds" in entry["stop_reason"]
+    checkpoint = out / "runs" / "sac-dense-s0" / "latest.pt"
+    data = manifest(out)
+    # as if killed after its last checkpoint, 10 s into an attempt: more than the 3 s budget was spent
+    data["configs"]["sac-dense-s0"].update(state="training", trained_s=0.0, attempt_started=checkpoint.stat().st_mtime - 10)
+    (out / MANIFEST).write_text(json.dumps(data))
+    before = checkpoint.stat().st_mtime_ns
+    run_experiment(spec)
+    entry = manifest(out)["configs"]["sac-dense-s0"]
+    assert entry["state"] == "trained" and entry["stop_reason"] == "budget reached (found on resume)"
+    assert entry["trained_s"] == pytest.approx(10, abs=0.1) and checkpoint.stat().st_mtime_ns == before
+
+
+def test_a_failing_config_does_not_stop_the_grid_and_ctrl_c_does(tmp_path, toml, monkeypatch) -> None:
+    import deploy.train_inproc
+
+    real = deploy.train_inproc.train_inproc
+
+    def flaky(cfg, progress=None):
+        if cfg.algo == "td3":
+            raise RuntimeError("td3 learner diverged at update 7")
+        return real(cfg, progress=progress)
+
+    out = tmp_path / "f"
+    spec = tiny_spec(out, toml, algos=("td3", "sac"), rewards=("dense",), seeds=(0,))
+    monkeypatch.setattr(deploy.train_inproc, "train_inproc", flaky)
+    report = run_experiment(spec)
+    configs = manifest(out)["configs"]
+    assert configs["td3-dense-s0"]["state"] == "failed" and "diverged at update 7" in configs["td3-dense-s0"]["error"]
+    assert configs["sac-dense-s0"]["state"] == "trained" and "SAC-Dense" in report.read_text()
+    # Ctrl-C inside training: train_inproc returns with stop_reason "interrupted"; the grid stops there
+    monkeypatch.setattr(deploy.train_inproc, "train_inproc", lambda cfg, progress=None: {"stop_reason": "interrupted"})
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment(spec)
+    assert manifest(out)["configs"]["td3-dense-s0"]["state"] == "training"
+    monkeypatch.setattr(deploy.train_inproc, "train_inproc", real)
+    run_experiment(spec)
+    entry = manifest(out)["configs"]["td3-dense-s0"]
+    assert entry["state"] == "trained" and entry["attempts"] == 3 and set(entry["evals"]) == set(EVAL_MAPS)
