@@ -9,9 +9,21 @@ unseen maps (§5.1), and one report covers them all. The layout under `out/`:
     eval/<map>/<algo>-<reward>-s<seed>/   evaluation dirs (episodes.json, summary.json, meta.json)
     report/report.md                      deploy.report.write_report + a section across training seeds
 
+Decisions: the experiment sets map = train, eval_map = sparse, algo, reward, seed, profile and
+the budget over whatever the shared TOML says; everything else comes from the TOML. Every
+evaluation uses seed 0 (EVAL_SEED), so all configs see the same goals and lidar noise.
+
 Resuming: a config whose training finished is never retrained, an evaluation that is already
-written for the current checkpoint is never redone; a training run cut off mid-way continues
-from its latest.pt (the learner resumes by itself when run_dir holds one) or starts again.
+written for the current checkpoint (same policy version, episodes, readable files) is never
+redone, and the report is only rebuilt when an evaluation changed. A training run cut off mid-way
+continues from its latest.pt (train_inproc and learner_main call Learner.resume when run_dir
+holds one) or, without one, starts again in a clean run dir. An env-steps budget counts the
+resumed steps (the checkpoint's counters); a minutes budget gets what is left of it, where a
+killed attempt is credited with the time up to its last checkpoint (latest.pt's mtime).
+
+Seeds: `write_report` has one row per evaluation directory and, when several share a config,
+labels them `SAC-Dense [sac-dense-s0]`, so its tables and tests are per seed; the section added
+at the end of report.md (and seed_aggregate.csv/.json) aggregates across the seeds.
 """
 
 from __future__ import annotations
@@ -423,7 +435,7 @@ def _summary_table(spec: ExperimentSpec, manifest: Manifest, keys: list[ConfigKe
     from deploy.report import config_label
 
     table = Table(title=f"zenav experiment {spec.out}: success rate on the unseen maps ({spec.episodes} episodes each)")
-    for column in ("Config", "Seed", "State", "Env steps", "Train s", *EVAL_MAPS):
+    for column in ("Config", "Seed", "State", "Steps", "Train s", *EVAL_MAPS):
         table.add_column(column, justify="left" if column in ("Config", "State") else "right")
     for k in keys:
         e = manifest.entry(k)
@@ -438,8 +450,9 @@ def _summary_table(spec: ExperimentSpec, manifest: Manifest, keys: list[ConfigKe
             cells = []
             for m in EVAL_MAPS:
                 r = by_config.get((algo, reward, m))
-                cells.append("–" if r is None else f"{_pct(r['mean'])} ± {_pct(r['std'])}")
-            table.add_row(config_label(algo, reward), "mean ± std", "", "", "", *cells)
+                std = "" if r is None or r["std"] is None else f"±{100 * r['std']:.1f}"
+                cells.append("–" if r is None else f"{100 * r['mean']:.1f}{std}%")
+            table.add_row(config_label(algo, reward), "all", "mean±std", "", "", *cells)
     Console().print(table)
 
 
