@@ -283,11 +283,11 @@ def train_config(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) -> bo
         return False
     entry["trained_s"] = float(entry["trained_s"]) + time.monotonic() - t0
     entry["attempt_started"] = None
-    # the learner's own stop reason tells a finished budget ("... reached") from a stop by Ctrl-C; the
-    # supervisor's `interrupted` flag is also set when the learner ends by itself, so it is not used
+    # stopped by a signal: the supervisor says `interrupted`; train_inproc's stop reason is "interrupted"
+    # (any clean end that is not the learner's "... reached" budget counts as a stop)
     exitcode = status.get("learner_exitcode")
     budget_done = "reached" in str(status.get("stop_reason") or "")
-    if exitcode in (None, 0) and not budget_done:
+    if status.get("interrupted") is True or (exitcode in (None, 0) and not budget_done):
         entry["state"] = "training"  # unfinished: the next run continues from latest.pt
         manifest.save()
         raise KeyboardInterrupt
