@@ -1,0 +1,53 @@
+"""It must learn: a short fixed-seed SAC run on an easy map beats a random policy clearly.
+
+The run is the real single-process training path (`zenav train --transport inproc`): actor,
+in-process transport through the codec, replay, ratio-gated SAC updates, greedy evaluation on
+the map's 64 fixed goals. A random policy reaches 9.4% of those goals (measured below).
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from actors.evaluate import load_policy, run_episodes
+from common.maps import load_map
+from common.sim import EnvConfig, NavBatch
+from deploy.runconfig import load_run_config
+from deploy.train_inproc import train_inproc
+
+STEPS = 6000
+
+
+def random_success_rate(map_name: str) -> float:
+    nav_map = load_map(map_name)
+    cfg = EnvConfig(map=map_name)
+    n = len(nav_map.goals)
+    batch = NavBatch(cfg, n, nav_map)
+    rng = np.random.default_rng(0)
+    batch.reset(np.arange(n), rng, starts=np.tile(nav_map.start, (n, 1)), goals=nav_map.goals)
+    running, reached = np.ones(n, bool), np.zeros(n, bool)
+    for _ in range(cfg.max_steps):
+        _, data = batch.step(rng.uniform(-1, 1, (n, 2)).astype(np.float32), rng)
+        reached |= running & data["reached"]
+        running &= ~(data["reached"] | data["collided"])
+    return float(reached.mean())
+
+
+@pytest.mark.slow
+def test_small_sac_learns_to_reach_goals(tmp_path):
+    cfg = load_run_config(None, algo="sac", reward="dense", profile="small", map="empty", eval_map="empty",
+                          steps=STEPS, seed=0, run_dir=str(tmp_path / "run"), eval_every_steps=0)
+    cfg.learner = dataclasses.replace(cfg.learner, samples_per_insert=128.0)  # one update per env step
+    cfg.algo_overrides["initial_alpha"] = 0.2  # a short budget: start the temperature near where it settles
+    status = train_inproc(cfg, progress=False)
+    assert status["env_steps"] >= STEPS and status["updates"] >= STEPS - 1000 - 128
+
+    policy, _ = load_policy(tmp_path / "run" / "latest.pt")
+    nav_map = load_map("empty")
+    env_cfg = dataclasses.replace(cfg.env_config(), map="empty")
+    records = run_episodes(policy, env_cfg, nav_map, nav_map.start, nav_map.goals, seed=0)
+    learned = np.mean([r["outcome"] == "success" for r in records])
+    baseline = random_success_rate("empty")
+    assert baseline < 0.15
+    assert learned >= max(0.3, 3 * baseline), f"greedy success {learned:.2f} vs random {baseline:.2f}"
