@@ -235,13 +235,30 @@ def learner_main(cfg_dict: dict[str, Any], run_dir: str, listen: list[str], conn
                 eval_thread.join(timeout=60)
             if evaluator is not None and learner.updates > 0 and weights.latest is not None and code == EXIT_OK:
                 evaluator.run(weights.latest, learner.env_steps, logger)
+            server.close()
+            unprocessed = _unprocessed_rows(stream)
             final = status()
+            for actor in final["actors"]:  # the transport's count = learner's received + these
+                actor["unprocessed_at_stop"] = unprocessed.get(actor["id"], 0)
+            final["unprocessed_at_stop"] = sum(unprocessed.values())
             (out / "final_status.json").write_text(json.dumps(final, indent=1, default=str))
-            for part in (server, stream, weights, credits, members):
+            for part in (weights, credits, members):
                 part.close()
             token.undeclare()
             logger.close()
     return code
+
+
+def _unprocessed_rows(stream: Any) -> dict[str, int]:
+    """Close the stream and count, per actor, the transitions it had decoded that the stopped learner never took."""
+    rows: dict[str, int] = {}
+    items = stream.drain()
+    stream.close()
+    items += stream.drain()  # what the drain threads queued before they ended
+    for sender, _, payload in items:
+        if hasattr(payload, "size"):
+            rows[sender] = rows.get(sender, 0) + int(payload.size)
+    return rows
 
 
 def _evaluate_periodically(evaluator: Any, weights: _AnnotatingPublisher, learner: Any, logger: Any, stop: Any) -> None:
@@ -271,8 +288,12 @@ def learner_status(learner: Any, stream: Any, members: Any, evaluator: Any, run_
             "transitions": c["transitions"], "dropped": mine.get("dropped", 0), "missing": c["missing"],
             "frames_bad": c["frames_bad"], "restarts": c["restarts"],
         })
-    for actor_id in sorted(alive - set(counters)):
-        actors.append({"id": actor_id, "alive": True, "transitions": 0})
+    for actor_id in sorted(alive - set(counters)):  # joined, nothing received yet: the same fields, unknown ones None
+        actors.append({
+            "id": actor_id, "alive": True, "host": None, "pid": None, "last_heartbeat": None, "heartbeat_age_s": None,
+            "env_steps_per_s": None, "policy_version": None, "policy_lag": None, "transitions": 0, "dropped": 0,
+            "missing": 0, "frames_bad": {}, "restarts": 0,
+        })
     status.update(
         actors_alive=len(alive), actors=actors, run_dir=str(run_dir),
         missing_transitions=sum(c["missing"] for c in counters.values()),

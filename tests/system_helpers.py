@@ -31,6 +31,7 @@ bf16 = false
 [learner]
 min_replay_size = 256
 samples_per_insert = 32.0  # one update per 4 transitions (batch 128): a few hundred updates in seconds
+samples_per_insert_tolerance = 200.0  # actors at most ~200 transitions ahead, so a step budget buys updates even under load
 weights_every = 10
 log_every_s = 1.0
 checkpoint_every_s = 0.0

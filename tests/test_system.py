@@ -34,6 +34,7 @@ from system_helpers import (  # noqa: E402
 
 SPAWN = mp.get_context("spawn")
 ACTORS = ("actor-0", "actor-1")
+UPDATES = 600
 
 
 class StatusProbe:
@@ -73,7 +74,9 @@ def loopback_run(tmp_path_factory) -> dict[str, Any]:
     run_dir = tmp_path_factory.mktemp("loopback")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run = "sysloop"
-    cfg = load_run_config(write_config(run_dir), name=run, steps=2400, two_core=True)
+    toml = write_config(run_dir)
+    toml.write_text(toml.read_text() + f"max_updates = {UPDATES}  # a budget in updates: the same work however loaded the machine is\n")
+    cfg = load_run_config(toml, name=run, two_core=True)
     stop = SPAWN.Event()
     learner = SPAWN.Process(target=learner_main, name="test-learner", args=(cfg.to_dict(), str(run_dir), [endpoint], [], None),
                             kwargs={"stop": stop})
@@ -85,11 +88,15 @@ def loopback_run(tmp_path_factory) -> dict[str, Any]:
         for i, actor_id in enumerate(ACTORS)
     ]
     result: dict[str, Any] = {"run_dir": run_dir, "endpoint": endpoint, "run": run}
-    learner.start()
     for proc in actors:
         proc.start()
     probe = StatusProbe(endpoint, run)
     try:
+        # the actors wait for a learner; starting it once both do keeps a slow-starting actor in the run
+        logs = [run_dir / "logs" / f"{actor_id}.log" for actor_id in ACTORS]
+        waiting = wait_for(lambda: all(p.exists() and "waiting for a learner" in p.read_text() for p in logs), timeout=90)
+        assert waiting, "the actors did not start"
+        learner.start()
         def both_actors_reporting() -> dict[str, Any] | None:
             status = probe()
             if status and status["updates"] > 0 and status.get("actors_alive") == 2 and all(
@@ -107,14 +114,15 @@ def loopback_run(tmp_path_factory) -> dict[str, Any]:
     finally:
         probe.close()
         stop.set()  # actors run until told to stop, as under the supervisor
-        for proc in [learner, *actors]:
+        started = [proc for proc in [learner, *actors] if proc.pid is not None]
+        for proc in started:
             proc.join(timeout=30)
         result["actor_exitcodes"] = [proc.exitcode for proc in actors]
-        for proc in [learner, *actors]:
+        for proc in started:
             if proc.is_alive():
                 proc.kill()
                 proc.join(5)
-    result["alive_after"] = [proc.name for proc in [learner, *actors] if proc.is_alive()]
+    result["alive_after"] = [proc.name for proc in started if proc.is_alive()]
     final = run_dir / "final_status.json"
     result["final"] = read_json(final) if final.exists() else None
     return result
@@ -128,8 +136,7 @@ def test_loopback_learner_and_two_actors(loopback_run) -> None:
     assert loopback_run["alive_after"] == []
     final = loopback_run["final"]
     assert final is not None, "the learner wrote no final_status.json"
-    assert final["stop_reason"].startswith("max_env_steps")
-    assert final["updates"] > 100
+    assert final["stop_reason"].startswith("max_updates") and final["updates"] == UPDATES
     assert final["version"] > 1  # weights were published again and again, not only version 0
     # transitions: no gaps, no bad frames, every received row inserted or dropped
     assert final["missing_transitions"] == 0 and final["bad_frames"] == 0
@@ -144,7 +151,7 @@ def test_loopback_learner_and_two_actors(loopback_run) -> None:
     assert {a["id"] for a in final["actors"]} == set(ACTORS)
     for actor in final["actors"]:
         assert actor["missing"] == 0 and actor["frames_bad"] == {} and actor["restarts"] == 0, actor
-        assert actor["transitions"] >= final["senders"][actor["id"]]["received"], actor
+        assert actor["transitions"] == final["senders"][actor["id"]]["received"] + actor["unprocessed_at_stop"], actor
         assert actor["policy_version"] >= 1, actor
         assert actor["policy_lag"] is not None and actor["policy_lag"] >= 0, actor
     live = loopback_run["live_status"]
@@ -193,14 +200,15 @@ def test_supervisor_restarts_a_killed_actor(tmp_path) -> None:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     run_dir = tmp_path / "run"
-    proc = zenav("train", "--config", str(write_config(tmp_path)), "--run", "sysfault", "--actors", "2", "--steps", "6000",
+    proc = zenav("train", "--config", str(write_config(tmp_path)), "--run", "sysfault", "--actors", "2", "--steps", "5000",
                  "--listen", endpoint, "--run-dir", str(run_dir), "--no-progress")
     tree = ProcessTree(proc.pid)
     probe = StatusProbe(endpoint, "sysfault")
     try:
         def running_with_both() -> dict[str, Any] | None:
             status = probe()
-            ok = status and status["updates"] > 0 and all(_actor_entry(status, a).get("alive") for a in ACTORS)
+            ok = status and status["updates"] > 0 and all(
+                _actor_entry(status, a).get("alive") and _actor_entry(status, a).get("pid") for a in ACTORS)
             return status if ok else None
 
         before = wait_for(running_with_both, timeout=90)
