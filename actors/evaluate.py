@@ -125,10 +125,8 @@ def run_episodes(policy: Policy, cfg: EnvConfig, nav_map: NavMap, start, goals: 
     return records
 
 
-def evaluate(checkpoint: str | Path, map_name: str, episodes: int, out: str | Path, seed: int = 0) -> dict[str, Any]:
-    """`zenav eval`: run, write episodes.json/.csv, summary.json and meta.json; returns the summary."""
-    if episodes < 1:
-        raise EvalError(f"--episodes must be >= 1, got {episodes}")
+def prepare(checkpoint: str | Path, map_name: str, episodes: int, seed: int = 0):
+    """Everything an evaluation needs: (policy, run config, env config, map, start, goals, where the goals came from)."""
     policy, run_config = load_policy(checkpoint)
     cfg = eval_env_config(run_config, map_name)
     try:
@@ -136,6 +134,14 @@ def evaluate(checkpoint: str | Path, map_name: str, episodes: int, out: str | Pa
     except MapError as err:
         raise EvalError(str(err)) from None
     start, goals, origin = protocol(nav_map, episodes, seed, cfg)
+    return policy, run_config, cfg, nav_map, start, goals, origin
+
+
+def evaluate(checkpoint: str | Path, map_name: str, episodes: int, out: str | Path, seed: int = 0) -> dict[str, Any]:
+    """`zenav eval`: run, write episodes.json/.csv, summary.json and meta.json; returns the summary."""
+    if episodes < 1:
+        raise EvalError(f"--episodes must be >= 1, got {episodes}")
+    policy, run_config, cfg, nav_map, start, goals, origin = prepare(checkpoint, map_name, episodes, seed)
     t0 = time.perf_counter()
     records = run_episodes(policy, cfg, nav_map, start, goals, seed)
     wall = time.perf_counter() - t0

@@ -81,8 +81,7 @@ def _banner(frame: np.ndarray, outcome: str, line: str) -> np.ndarray:
 def episode_frames(checkpoint: str | Path, map_name: str, n: int, seed: int = 0,
                    video: VideoConfig | None = None) -> tuple[Iterator[np.ndarray], float, list[dict]]:
     """(a generator of RGB frames for the first n evaluation episodes, fps, outcomes filled in as it runs)."""
-    from actors.evaluate import EvalError, eval_env_config, load_policy, protocol
-    from common.maps import MapError, load_map
+    from actors.evaluate import EvalError, prepare
     from common.render import render_frame
     from common.sim import NavBatch
     from deploy.report import config_label
@@ -90,13 +89,7 @@ def episode_frames(checkpoint: str | Path, map_name: str, n: int, seed: int = 0,
     video = video or VideoConfig()
     if n < 1:
         raise EvalError(f"the video needs at least one episode, got {n}")
-    policy, run_config = load_policy(checkpoint)
-    cfg = eval_env_config(run_config, map_name)
-    try:
-        nav_map = load_map(map_name)
-    except MapError as err:
-        raise EvalError(str(err)) from None
-    start, goals, _ = protocol(nav_map, n, seed, cfg)
+    policy, run_config, cfg, nav_map, start, goals, _ = prepare(checkpoint, map_name, n, seed)
     fps = video.fps or 1.0 / cfg.dt
     label = f"{config_label(str(run_config.get('algo') or '?').lower(), cfg.reward)}, policy v{policy.version}"
     outcomes: list[dict] = []

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import subprocess
 import sys
 import textwrap
@@ -17,6 +16,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from netns_helpers import two_hosts as netns_two_hosts
 
 pytestmark = [pytest.mark.netns, pytest.mark.timeout(120)]
 
@@ -62,37 +63,11 @@ PUBLISHER = textwrap.dedent(f"""
 """)
 
 
-def _ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
-
-
 @pytest.fixture
 def two_hosts() -> Iterator[tuple[str, str, str]]:
     """(learner namespace, actor namespace, learner address), torn down afterwards."""
-    if shutil.which("ip") is None:
-        pytest.skip("iproute2's `ip` is not installed")
-    if os.geteuid() != 0:
-        pytest.skip("network namespaces need root")
-    tag = f"{os.getpid() % 100000}"
-    learner_ns, actor_ns = f"zenav-l{tag}", f"zenav-a{tag}"
-    subnet = f"10.213.{os.getpid() % 250}"
-    created: list[str] = []
-    try:
-        for ns in (learner_ns, actor_ns):
-            try:
-                _ip("netns", "add", ns)
-            except subprocess.CalledProcessError as err:
-                pytest.skip(f"cannot create network namespaces here: {err.stderr.decode().strip()}")
-            created.append(ns)
-        _ip("link", "add", f"zv-l{tag}", "netns", learner_ns, "type", "veth", "peer", "name", f"zv-a{tag}", "netns", actor_ns)
-        for ns, dev, host in ((learner_ns, f"zv-l{tag}", 1), (actor_ns, f"zv-a{tag}", 2)):
-            _ip("-n", ns, "addr", "add", f"{subnet}.{host}/24", "dev", dev)
-            _ip("-n", ns, "link", "set", dev, "up")
-            _ip("-n", ns, "link", "set", "lo", "up")
-        yield learner_ns, actor_ns, f"{subnet}.1"
-    finally:
-        for ns in created:  # deleting a namespace deletes its end of the veth pair, and so the pair
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=10)
+    with netns_two_hosts("v", 213) as hosts:
+        yield hosts
 
 
 def _in_ns(ns: str, script: str, endpoint: str) -> subprocess.Popen:

@@ -8,12 +8,13 @@ veth pair, are always deleted, and every process is stopped, even when the test 
 from __future__ import annotations
 
 import os
-import shutil
 import signal
 import subprocess
 from collections.abc import Iterator
 
 import pytest
+
+from netns_helpers import two_hosts as netns_two_hosts
 
 from system_helpers import REPO, ZENAV, kill_tree, read_json, write_config
 
@@ -24,37 +25,11 @@ ACTORS = ("actor-b0", "actor-b1")
 STEPS = 1600
 
 
-def _ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
-
-
 @pytest.fixture
 def two_hosts() -> Iterator[tuple[str, str, str]]:
     """(learner namespace, actor namespace, learner address), torn down afterwards."""
-    if shutil.which("ip") is None:
-        pytest.skip("iproute2's `ip` is not installed")
-    if os.geteuid() != 0:
-        pytest.skip("network namespaces need root")
-    tag = f"{os.getpid() % 100000}"
-    learner_ns, actor_ns = f"zenav-sl{tag}", f"zenav-sa{tag}"
-    subnet = f"10.214.{os.getpid() % 250}"
-    created: list[str] = []
-    try:
-        for ns in (learner_ns, actor_ns):
-            try:
-                _ip("netns", "add", ns)
-            except subprocess.CalledProcessError as err:
-                pytest.skip(f"cannot create network namespaces here: {err.stderr.decode().strip()}")
-            created.append(ns)
-        _ip("link", "add", f"zs-l{tag}", "netns", learner_ns, "type", "veth", "peer", "name", f"zs-a{tag}", "netns", actor_ns)
-        for ns, dev, host in ((learner_ns, f"zs-l{tag}", 1), (actor_ns, f"zs-a{tag}", 2)):
-            _ip("-n", ns, "addr", "add", f"{subnet}.{host}/24", "dev", dev)
-            _ip("-n", ns, "link", "set", dev, "up")
-            _ip("-n", ns, "link", "set", "lo", "up")
-        yield learner_ns, actor_ns, f"{subnet}.1"
-    finally:
-        for ns in created:  # deleting a namespace deletes its end of the veth pair, and so the pair
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True, timeout=10)
+    with netns_two_hosts("s", 214) as hosts:
+        yield hosts
 
 
 def _zenav_in(ns: str, *args: str) -> subprocess.Popen:
