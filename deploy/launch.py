@@ -12,6 +12,7 @@ import dataclasses
 import json
 import logging
 import multiprocessing as mp
+import os
 import signal
 import sys
 import time
@@ -82,9 +83,15 @@ class Supervisor:
         self.events: list[str] = []
 
     def _start_learner(self) -> None:
+        cfg = self.cfg
+        if not cfg.algo_overrides.get("threads"):
+            # the cores the local actors do not use: torch's spinning OpenMP threads slow down 2-3x
+            # when oversubscribed (measured: SAC paper profile 25 vs ~50 updates/s beside one actor)
+            threads = max(1, (os.cpu_count() or 1) - cfg.resolved_actors())
+            cfg = dataclasses.replace(cfg, algo_overrides={**cfg.algo_overrides, "threads": threads})
         self.learner = SPAWN.Process(
             target=_learner_process, name="zenav-learner",
-            args=(self.cfg.to_dict(), str(self.run_dir), [self.cfg.listen], [], self.zenoh_config),
+            args=(cfg.to_dict(), str(self.run_dir), [cfg.listen], [], self.zenoh_config),
             kwargs={"stop": self.stop, "console_level": logging.WARNING},
         )
         with _children_ignore_sigint():
