@@ -110,8 +110,8 @@ class Actor:
                  self.cfg.num_envs, env_cfg.map, env_cfg.reward)
 
     def _refresh_weights(self) -> None:
-        msg = self.weights.latest()
-        if msg is not None and msg.version >= self.version:
+        msg = self.weights.latest()  # the source decides what is newer (a restarted learner may count from 0 again)
+        if msg is not None:
             assert self.policy is not None
             self.policy.load(msg)
             self.version = msg.version
