@@ -9,29 +9,14 @@ import time
 from pathlib import Path
 
 import pytest
+from tiny_config import tiny_toml
 
 from deploy.cli import main
 from deploy.experiment import EVAL_MAPS, MANIFEST, ExperimentError, ExperimentSpec, run_experiment
 
 pytestmark = pytest.mark.timeout(240)
 
-TINY_TOML = """
-[run]
-envs_per_actor = 4
-eval_every_steps = 0
-eval_episodes = 4
-[env]
-max_steps = 40
-[algo]
-hidden = [32, 32]
-batch_size = 32
-learning_starts = 64
-bf16 = false
-threads = 1
-[learner]
-checkpoint_every_s = 0
-samples_per_insert_tolerance = 16
-"""
+TINY_TOML = tiny_toml(40, eval_episodes=4)
 """Seconds per config on two shared cores: small networks, short episodes, updates kept at one per env step."""
 
 ALGOS = ("sac", "td3", "ddpg")

@@ -7,6 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from tiny_config import tiny_toml
 
 from actors.evaluate import EvalError, eval_env_config, load_policy
 from common.maps import load_map
@@ -19,22 +20,7 @@ from deploy.video import VideoConfig, episode_frames, render_episodes
 
 pytestmark = pytest.mark.timeout(120)
 
-TINY_TOML = """
-[run]
-envs_per_actor = 4
-eval_every_steps = 0
-[env]
-max_steps = 30
-[algo]
-hidden = [32, 32]
-batch_size = 32
-learning_starts = 64
-bf16 = false
-threads = 1
-[learner]
-checkpoint_every_s = 0
-samples_per_insert_tolerance = 16
-"""
+TINY_TOML = tiny_toml(30)
 
 
 @pytest.fixture(scope="module")
