@@ -172,7 +172,6 @@ class NavVectorEnv(VectorEnv):
         rng = self.np_random
         if self.autoreset_mode == AutoresetMode.NEXT_STEP and self._needs_reset.any():
             pending = np.flatnonzero(self._needs_reset)
-            frozen = batch.pose[pending].copy()
         else:
             pending = np.zeros(0, dtype=np.int64)
         reward, data = batch.step(actions, rng)
@@ -184,7 +183,6 @@ class NavVectorEnv(VectorEnv):
                 self._trajectories[i].append(tuple(batch.pose[i, :2]))
         done = terminated | truncated
         if pending.size:  # NEXT_STEP: these envs ignore the action and start anew
-            del frozen
             batch.reset(pending, rng)
             reward[pending] = 0.0
             terminated[pending] = False

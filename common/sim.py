@@ -17,7 +17,6 @@ from common.lidar import cast_rays, distance_to_obstacles, sector_minima
 from common.maps import MapError, NavMap, load_map
 from common.rewards import REWARD_NAMES, REWARD_TERMS, RewardConfig, RewardInputs, compute_rewards
 from common.slam import OccupancyGrids, SlamConfig
-from common.types import OBS_DIM
 
 
 @dataclass
@@ -127,6 +126,7 @@ class NavBatch:
         self.total_distance = np.ones(k)
         self.path_length = np.zeros(k)
         self.ranges = np.zeros((k, cfg.num_beams), dtype=np.float32)
+        self._hit = np.zeros((k, cfg.num_beams), dtype=bool)  # which beams ended on an obstacle
         self.grids = OccupancyGrids(k, self.map.bounds, cfg.slam) if cfg.slam_enabled else None
         res = cfg.slam.resolution
         self.cells_per_step = cfg.v_max * cfg.dt * 2 * cfg.range_max / res**2  # G_t normaliser
@@ -208,8 +208,6 @@ class NavBatch:
             noise = rng.standard_normal(ranges.shape, dtype=np.float32) * np.float32(cfg.range_noise_std)
             ranges = np.clip(ranges + noise, 0.0, cfg.range_max)
         self.ranges[ids] = ranges
-        if not hasattr(self, "_hit"):
-            self._hit = np.zeros(self.ranges.shape, dtype=bool)
         self._hit[ids] = hit
 
     def step(self, actions: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -252,7 +250,7 @@ class NavBatch:
         return reward, data
 
     def observations(self) -> np.ndarray:
-        """(K, OBS_DIM) float32: 21 sector minima / range, d / scale, bearing / pi, v / v_max, w / w_max."""
+        """(K, num_sectors + 4) float32 (OBS_DIM = 25 by default): 21 sector minima / range, d / scale, bearing / pi, v / v_max, w / w_max."""
         cfg = self.cfg
         sectors = sector_minima(self.ranges, cfg.num_sectors) / np.float32(cfg.range_max)
         delta = self.goal - self.pose[:, :2]
@@ -264,7 +262,6 @@ class NavBatch:
             self.w / cfg.w_max,
         ])
         obs = np.concatenate([sectors, tail.astype(np.float32)], axis=1)
-        assert obs.shape[1] == OBS_DIM or cfg.num_sectors != 21
         return np.clip(obs, -1.0, 1.0).astype(np.float32, copy=False)
 
     def known_counts(self) -> tuple[np.ndarray, np.ndarray]:

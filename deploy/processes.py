@@ -104,8 +104,10 @@ def _pin_threads(threads: int) -> None:
 
     if threads > 0:
         torch.set_num_threads(threads)
-        torch.set_num_interop_threads(1) if not getattr(_pin_threads, "done", False) else None
-        _pin_threads.done = True  # type: ignore[attr-defined]
+        try:
+            torch.set_num_interop_threads(1)
+        except RuntimeError:  # only allowed once per process, before any parallel work
+            pass
 
 
 class _AnnotatingPublisher:

@@ -37,7 +37,8 @@ def train_inproc(cfg: RunConfig, progress: bool | None = None) -> dict[str, Any]
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
     algo_cfg = cfg.algo_config()
-    torch.set_num_threads(algo_cfg.threads or max(1, torch.get_num_threads()))
+    if algo_cfg.threads:
+        torch.set_num_threads(algo_cfg.threads)
     max_steps, max_seconds = cfg.budget()
     service_cfg = dataclasses.replace(cfg.learner, max_env_steps=max_steps, max_seconds=max_seconds)
 
