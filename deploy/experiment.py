@@ -20,6 +20,9 @@ continues from its latest.pt (train_inproc and learner_main call Learner.resume 
 holds one) or, without one, starts again in a clean run dir. An env-steps budget counts the
 resumed steps (the checkpoint's counters); a minutes budget gets what is left of it, where a
 killed attempt is credited with the time up to its last checkpoint (latest.pt's mtime).
+A rerun with a larger budget (steps and/or minutes raised, nothing else changed) continues every trained
+config from its latest.pt to the new budget, one learning curve across both attempts, and redoes its
+evaluations; a lower budget or any other change is refused (the checkpoints are past it or differ).
 
 Seeds: `write_report` has one row per evaluation directory and, when several share a config,
 labels them `SAC-Dense [sac-dense-s0]`, so its tables and tests are per seed; the section added
@@ -57,6 +60,15 @@ MANIFEST = "experiment.json"
 MANIFEST_VERSION = 1
 MIN_RESUME_SECONDS = 1.0
 """A minutes budget with less than this left counts as spent."""
+
+
+BUDGET_KEYS = ("steps", "minutes")
+"""Settings a rerun may raise on an existing dir (the trained configs then continue); lowering is refused."""
+
+
+def _is_raise(old: Any, new: Any) -> bool:
+    """A budget that grows (a finite one may not become unlimited or appear from nothing)."""
+    return old is not None and new is not None and new > old
 
 
 class ExperimentError(ConfigError):
@@ -174,6 +186,10 @@ class Manifest:
             if data.get("version") != MANIFEST_VERSION:
                 raise ExperimentError(f"{self.path}: manifest version {data.get('version')}, expected {MANIFEST_VERSION}")
             differ = {k: (data["settings"].get(k), v) for k, v in settings.items() if data["settings"].get(k) != v}
+            raised = {k: d for k, d in differ.items() if k in BUDGET_KEYS and _is_raise(*d)}
+            if raised and len(raised) == len(differ):
+                self._raise_budget(data, raised)
+                differ = {}
             if differ:
                 details = "; ".join(f"{k}: {old!r} there, {new!r} now" for k, (old, new) in differ.items())
                 raise ExperimentError(f"{out} was started with other settings ({details}); rerun with the same "
@@ -182,6 +198,18 @@ class Manifest:
             self._written = self.path.read_text()
         else:
             self.data = {"version": MANIFEST_VERSION, "settings": settings, "configs": {}}
+
+    @staticmethod
+    def _raise_budget(data: dict[str, Any], raised: dict[str, tuple[Any, Any]]) -> None:
+        """A larger budget on a finished dir: its trained configs continue from their latest.pt."""
+        for key, (old, new) in raised.items():
+            data["settings"][key] = new
+            _say(f"raising the {key} budget per config from {old} to {new}: trained configs continue from "
+                 "their checkpoints (their evaluations are redone)")  # fmt: skip
+        for entry in data["configs"].values():
+            if entry.get("state") == "trained":
+                entry["state"] = "training"  # train_config resumes it unless its checkpoint already meets the budget
+                entry.setdefault("budget_raised_from", {}).update({k: old for k, (old, _) in raised.items()})
 
     def entry(self, key: ConfigKey) -> dict[str, Any]:
         return self.data["configs"].setdefault(key.name, {

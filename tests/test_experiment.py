@@ -124,12 +124,38 @@ def test_bad_input_is_refused_before_any_work(tmp_path, toml, changes, message) 
     assert not (tmp_path / "x").exists()
 
 
-def test_other_settings_on_the_same_dir_are_refused(experiment, toml) -> None:
+@pytest.mark.parametrize("changes, message", [
+    ({"steps": 200}, "other settings.*steps: 300 there, 200 now"),  # a lower budget: the checkpoints are past it
+    ({"steps": 500, "profile": "paper"}, "other settings.*profile: 'small' there, 'paper' now"),
+    ({"steps": None, "minutes": 5.0}, "other settings.*minutes: None there, 5.0 now; steps: 300 there, None now"),
+])  # fmt: skip
+def test_other_settings_on_the_same_dir_are_refused(experiment, toml, changes, message) -> None:
     out, _ = experiment
     before = (out / MANIFEST).read_text()
-    with pytest.raises(ExperimentError, match="other settings.*steps: 300 there, 500 now"):
-        run_experiment(tiny_spec(out, toml, steps=500))
+    with pytest.raises(ExperimentError, match=message):
+        run_experiment(tiny_spec(out, toml, **changes))
     assert (out / MANIFEST).read_text() == before
+
+
+def test_a_raised_budget_continues_the_trained_configs(experiment, toml, tmp_path, capsys) -> None:
+    out = tmp_path / "grid"
+    shutil.copytree(experiment[0], out)
+    one = dict(algos=("td3",), rewards=("dense",), seeds=(0,))
+    before = manifest(out)["configs"]["td3-dense-s0"]
+    run_experiment(tiny_spec(out, toml, steps=600, **one))
+    assert "raising the steps budget per config from 300 to 600" in capsys.readouterr().out
+    data = manifest(out)
+    entry = data["configs"]["td3-dense-s0"]
+    assert data["settings"]["steps"] == 600 and entry["state"] == "trained" and entry["budget_raised_from"] == {"steps": 300}
+    assert entry["env_steps"] >= 600 and entry["updates"] > before["updates"] and entry["attempts"] == before["attempts"] + 1
+    assert entry["policy_version"] > before["policy_version"]
+    for map_name in EVAL_MAPS:  # evaluated again for the new checkpoint
+        assert entry["evals"][map_name]["policy_version"] == entry["policy_version"]
+    curve = [json.loads(line) for line in (out / "runs" / "td3-dense-s0" / "metrics.jsonl").read_text().splitlines()]
+    steps = [row["step"] for row in curve]
+    assert steps == sorted(steps) and steps[0] <= before["env_steps"] < 600 <= steps[-1]  # one curve, both attempts
+    untouched = data["configs"]["sac-dense-s0"]  # not in this run's grid: a later run continues it
+    assert untouched["state"] == "training" and untouched["env_steps"] == before["env_steps"]
 
 
 def test_cli_reports_bad_names(tmp_path, capsys) -> None:
