@@ -44,6 +44,17 @@ class EpisodeSummary(NamedTuple):
     policy_version: int
 
 
+class SenderRestart(NamedTuple):
+    """A stream item saying that a sender id now belongs to a new process (a restarted actor).
+
+    Its credits count from zero again: the new process's credit gate starts at zero sent, so the
+    learner must stop counting what the dead one sent, or the newcomer inherits all of it as credit.
+    """
+
+    host: str
+    pid: int
+
+
 class WeightsMessage(NamedTuple):
     """A versioned policy snapshot: `state` is a flat {name: float32 ndarray} of the actor network."""
 
@@ -88,11 +99,13 @@ class TransitionStream(Protocol):
     """The learner's view of incoming experience.
 
     Call order: `drain(max_items)` repeatedly; each call returns the validated items that arrived
-    since the last call (TransitionBatch with its sender id and policy version, or EpisodeSummary
-    lists). `close()` once at the end.
+    since the last call (TransitionBatch with its sender id and policy version, EpisodeSummary
+    lists, or a SenderRestart ahead of the first frame of a sender id's new process). `close()`
+    once at the end.
     """
 
-    def drain(self, max_items: int | None = None) -> list[tuple[str, int, TransitionBatch | list[EpisodeSummary]]]: ...
+    def drain(self, max_items: int | None = None
+              ) -> list[tuple[str, int, TransitionBatch | list[EpisodeSummary] | SenderRestart]]: ...
 
     def close(self) -> None: ...
 

@@ -11,6 +11,8 @@ from pathlib import Path
 from common.config import ConfigError
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+EXIT_INTERRUPTED = 130
+"""Exit status of a run stopped by Ctrl-C (128 + SIGINT), as shells report it."""
 
 
 def _run_flags(p: argparse.ArgumentParser) -> None:
@@ -139,7 +141,14 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         status = train_distributed(cfg, zenoh_config=args.zenoh_config, progress=args.progress)
     _print_summary(status)
-    return 0 if status.get("learner_exitcode") in (None, 0) else 1
+    if status.get("learner_exitcode") not in (None, 0):
+        return 1
+    # stopped by Ctrl-C/SIGTERM (after a final checkpoint): 128 + SIGINT, so a script can tell it from a finished budget
+    return EXIT_INTERRUPTED if _interrupted(status) else 0
+
+
+def _interrupted(status: dict) -> bool:
+    return status.get("interrupted") is True or status.get("stop_reason") == "interrupted"
 
 
 def _print_summary(status: dict) -> None:
@@ -332,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -288,13 +288,13 @@ def learner_status(learner: Any, stream: Any, members: Any, evaluator: Any, run_
             "last_heartbeat": c["last_seen"], "heartbeat_age_s": None if not c["last_seen"] else round(now - c["last_seen"], 3),
             "env_steps_per_s": c["env_steps_per_s"], "policy_version": c["policy_version"], "policy_lag": mine.get("policy_lag"),
             "transitions": c["transitions"], "dropped": mine.get("dropped", 0), "missing": c["missing"],
-            "frames_bad": c["frames_bad"], "restarts": c["restarts"],
+            "frames_bad": c["frames_bad"], "restarts": c["restarts"], "credit_resets": mine.get("credit_resets", 0),
         })
     for actor_id in sorted(alive - set(counters)):  # joined, nothing received yet: the same fields, unknown ones None
         actors.append({
             "id": actor_id, "alive": True, "host": None, "pid": None, "last_heartbeat": None, "heartbeat_age_s": None,
             "env_steps_per_s": None, "policy_version": None, "policy_lag": None, "transitions": 0, "dropped": 0,
-            "missing": 0, "frames_bad": {}, "restarts": 0,
+            "missing": 0, "frames_bad": {}, "restarts": 0, "credit_resets": 0,
         })
     status.update(
         actors_alive=len(alive), actors=actors, run_dir=str(run_dir),

@@ -28,7 +28,7 @@ from typing import Any
 import zenoh
 
 from common import codec, keys
-from common.types import EpisodeSummary, TransitionBatch, WeightsMessage
+from common.types import EpisodeSummary, SenderRestart, TransitionBatch, WeightsMessage
 from deploy.inproc import LEARNER_ID, CreditGate, _RateMeter
 
 log = logging.getLogger(__name__)
@@ -294,9 +294,17 @@ class ZenohTransitionStream:
             if first:
                 log.warning("dropping bad frame from %s (%s); counting further ones silently", source, err)
             return
+        incarnation = (frame.meta["host"], frame.meta["pid"])
         with self._lock:
+            known = self.stats.senders.get(frame.sender)
+            restarted = known is not None and known.frames_ok > 0 and (known.host, known.pid) != incarnation
             self.stats.record_ok(frame)
-        item = (frame.sender, frame.policy_version, frame.payload)
+        if restarted:  # ahead of the new process's frames: the learner restarts its credit count
+            log.info("sender %s is a new process now (%s pid %s)", frame.sender, *incarnation)
+            self._put((frame.sender, frame.policy_version, SenderRestart(*incarnation)))
+        self._put((frame.sender, frame.policy_version, frame.payload))
+
+    def _put(self, item: tuple[str, int, Any]) -> None:
         while not self._closed.is_set():
             try:
                 self._queue.put(item, timeout=0.2)

@@ -30,7 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from common.types import CreditPublisher, EpisodeSummary, TransitionBatch, TransitionStream, WeightPublisher
+from common.types import (CreditPublisher, EpisodeSummary, SenderRestart, TransitionBatch, TransitionStream,
+                          WeightPublisher)
 from learner.algorithms import BadBatchError, DivergenceError
 from learner.checkpoint import LATEST, CheckpointError, load_checkpoint, restore, save_checkpoint
 from learner.metrics_log import MetricsLogger
@@ -105,6 +106,8 @@ class SenderStats:
     episodes: int = 0
     last_version: int = -1
     """Policy version of its newest batch; -1 before the first."""
+    credit_resets: int = 0
+    """Times the sender id came back as a new process (its credit count restarted from zero)."""
 
 
 class Learner:
@@ -262,6 +265,9 @@ class Learner:
                 self.episodes.append(episode)
                 self.episodes_total += 1
                 self.outcome_totals[episode.outcome] = self.outcome_totals.get(episode.outcome, 0) + 1
+        elif isinstance(payload, SenderRestart):  # the new process's gate counts from zero: so do its credits
+            self._credit_received[sender] = 0
+            stats.credit_resets += 1
         else:
             stats.rejected_batches += 1
             self.rejected_batches += 1

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import threading
 from pathlib import Path
 
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from common.types import EpisodeSummary, ReplaySample, TransitionBatch, WeightsMessage
+from common.types import EpisodeSummary, ReplaySample, SenderRestart, TransitionBatch, WeightsMessage
 from learner.algorithms import BadBatchError, DivergenceError
 from learner.checkpoint import load_checkpoint
 from learner.metrics_log import MetricsLogger, read_metrics
@@ -232,6 +233,24 @@ def test_credits_after_resume_count_from_this_process(tmp_path: Path):
     resumed.step()
     # a restarted actor counts its sent transitions from 0: its credit must not start at 40 + share
     assert credits.published[-1]["a"] == 4 + resumed.limiter.insert_allowance()
+
+
+def test_a_restarted_actor_gets_credits_for_its_own_transitions_only(tmp_path: Path):
+    learner, stream, _, credits = make_learner(tmp_path)
+    for _ in range(5):
+        stream.push("a", 0, batch(4))
+        stream.push("b", 0, batch(4))
+        learner.step()
+    assert credits.published[-1]["a"] == 20 + math.ceil(learner.limiter.insert_allowance() / 2)
+    stream.push("a", 3, SenderRestart("host", 4242))  # actor "a" was killed and came back as a new process
+    stream.push("a", 3, batch(2))
+    learner.step()
+    share = max(math.ceil(learner.limiter.insert_allowance() / 2), 1)
+    # the new process has sent 2; the dead one's 20 are not its credit (it would overshoot the ratio by 20)
+    assert credits.published[-1] == {"a": 2 + share, "b": 20 + share}
+    a = learner.senders["a"]
+    assert (a.received, a.inserted, a.credit_resets) == (22, 22, 1)  # the accounting keeps the whole history
+    assert learner.rejected_batches == 0
 
 
 def test_resume_without_checkpoint_returns_false(tmp_path: Path):

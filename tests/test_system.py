@@ -239,6 +239,8 @@ def test_supervisor_restarts_a_killed_actor(tmp_path) -> None:
     assert final["missing_transitions"] == 0 and final["bad_frames"] == 0
     restarted_actor = _actor_entry(final, "actor-0")
     assert restarted_actor["restarts"] >= 1 and restarted_actor["pid"] != victim  # sequence numbers began again
+    assert restarted_actor["credit_resets"] == 1  # the new process's credits count its own transitions only
+    assert _actor_entry(final, "actor-1")["credit_resets"] == 0
     log = (run_dir / "logs" / "learner.log").read_text()
     assert log.count("actor actor-0 joined run sysfault") == 2, log
     assert "actor actor-0 left run sysfault" in log, log
@@ -358,7 +360,7 @@ def test_ctrl_c_stops_zenav_train_cleanly(tmp_path) -> None:
         probe.close()
         tree.stop()
         kill_tree(proc, tree)
-    assert proc.returncode == 0, err
+    assert proc.returncode == 130, err  # 128 + SIGINT, after a clean stop
     assert "Traceback" not in err, err
     assert stopped_in < 60
     final = read_json(run_dir / "final_status.json")

@@ -9,13 +9,14 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
 
 zenoh = pytest.importorskip("zenoh")
 
 from common import codec, keys  # noqa: E402
-from common.types import ACT_DIM, OBS_DIM, EpisodeSummary, TransitionBatch, WeightsMessage  # noqa: E402
+from common.types import ACT_DIM, OBS_DIM, EpisodeSummary, SenderRestart, TransitionBatch, WeightsMessage  # noqa: E402
 from deploy.zenoh_transport import (  # noqa: E402
     MembershipWatcher,
     StatusServer,
@@ -155,6 +156,30 @@ def test_sequence_gap_is_counted(sessions) -> None:
                       congestion_control=zenoh.CongestionControl.BLOCK)
         collect(stream, lambda got: len(got) >= 3)
         assert stream.counters()["a1"]["missing"] == 2
+    finally:
+        stream.close()
+
+
+def as_process(frame: bytes, pid: int) -> bytes:
+    """The same frame as another process on this host would have sent it."""
+    raw = msgpack.unpackb(frame, raw=False)
+    raw["pid"] = pid
+    return msgpack.packb(raw, use_bin_type=True)
+
+
+def test_a_sender_id_in_a_new_process_is_announced_before_its_frames(sessions) -> None:
+    learner, actor = sessions
+    stream = ZenohTransitionStream(learner, RUN)
+    try:
+        wait_subscribed(actor, keys.transitions(RUN, "a1"))
+        frames = [(1000, 0, 8), (1000, 1, 8), (2000, 0, 3), (2000, 1, 3)]  # pid 1000 dies, pid 2000 takes its id
+        for pid, seq, rows in frames:
+            frame = codec.encode_transitions(RUN, "a1", seq, seq, make_batch(rows))
+            actor.put(keys.transitions(RUN, "a1"), as_process(frame, pid), congestion_control=zenoh.CongestionControl.BLOCK)
+        items = collect(stream, lambda got: len(got) >= 5)
+        kinds = [item[2] if isinstance(item[2], SenderRestart) else item[2].size for item in items]
+        assert kinds == [8, 8, SenderRestart(socket.gethostname(), 2000), 3, 3]
+        assert stream.counters()["a1"]["restarts"] == 1 and stream.counters()["a1"]["pid"] == 2000
     finally:
         stream.close()
 
