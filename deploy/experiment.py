@@ -9,8 +9,9 @@ unseen maps (§5.1), and one report covers them all. The layout under `out/`:
     eval/<map>/<algo>-<reward>-s<seed>/   evaluation dirs (episodes.json, summary.json, meta.json)
     report/report.md                      deploy.report.write_report + a section across training seeds
 
-Decisions: the experiment sets map = train, eval_map = sparse, algo, reward, seed, profile and
-the budget over whatever the shared TOML says; everything else comes from the TOML. Every
+Decisions: the experiment sets map = train, eval_map = sparse, algo, reward, seed, profile, the
+budget and save_replay = true (checkpoints carry the replay buffer, so resuming or raising the
+budget continues exactly) over whatever the shared TOML says; everything else comes from the TOML. Every
 evaluation uses seed 0 (EVAL_SEED), so all configs see the same goals and lidar noise.
 
 Resuming: a config whose training finished is never retrained, an evaluation that is already
@@ -235,11 +236,15 @@ def run_config(spec: ExperimentSpec, key: ConfigKey, run_dir: Path, minutes: flo
     """The RunConfig of one config: the shared TOML, then the experiment's fixed settings."""
     from deploy.runconfig import load_run_config
 
-    return load_run_config(
+    cfg = load_run_config(
         spec.config, name=f"zenav-{key.name}", algo=key.algo, reward=key.reward, profile=spec.profile, seed=key.seed,
         map=TRAIN_MAP, eval_map=LEARNING_CURVE_MAP, steps=spec.steps, minutes=minutes, run_dir=str(run_dir),
         actors=spec.actors,
     )
+    # the replay buffer goes into every checkpoint: a resumed or extended config learns on as if never stopped
+    # (without it the buffer restarts empty, refills, and the curve visibly dips)
+    cfg.learner = dataclasses.replace(cfg.learner, save_replay=True)
+    return cfg
 
 
 def _checkpoint_counters(checkpoint: Path) -> tuple[dict[str, Any], int]:

@@ -13,6 +13,7 @@ from tiny_config import tiny_toml
 
 from deploy.cli import main
 from deploy.experiment import EVAL_MAPS, MANIFEST, ExperimentError, ExperimentSpec, run_experiment
+from learner.checkpoint import load_checkpoint
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -149,6 +150,8 @@ def test_a_raised_budget_continues_the_trained_configs(experiment, toml, tmp_pat
     assert data["settings"]["steps"] == 600 and entry["state"] == "trained" and entry["budget_raised_from"] == {"steps": 300}
     assert entry["env_steps"] >= 600 and entry["updates"] > before["updates"] and entry["attempts"] == before["attempts"] + 1
     assert entry["policy_version"] > before["policy_version"]
+    replay = load_checkpoint(out / entry["checkpoint"])["replay"]  # the experiment keeps the buffer in its checkpoints
+    assert replay is not None and replay["size"] == entry["env_steps"]  # so the continued run kept all its data
     for map_name in EVAL_MAPS:  # evaluated again for the new checkpoint
         assert entry["evals"][map_name]["policy_version"] == entry["policy_version"]
     curve = [json.loads(line) for line in (out / "runs" / "td3-dense-s0" / "metrics.jsonl").read_text().splitlines()]
