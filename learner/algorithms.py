@@ -83,6 +83,11 @@ class Algorithm:
         self.config = cfg
         self.obs_dim, self.act_dim = obs_dim, act_dim
         self.device = _resolve_device(cfg.device)
+        if self.device.type == "cpu":
+            # Adam's second moments of rarely-used weights decay into denormals (~19% of the paper profile's
+            # optimizer state after 30k env steps), and x86 computes on denormals ~100x slower: SAC ran 33
+            # instead of 53 updates/s. Flushing them to zero (this thread's FTZ/DAZ) changes nothing above 1e-38.
+            torch.set_flush_denormal(True)
         self.num_updates = 0
         with torch.random.fork_rng(devices=[]):  # seeded init that leaves the global RNG as it was
             torch.manual_seed(cfg.seed)

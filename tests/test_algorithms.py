@@ -185,6 +185,15 @@ def test_same_seed_same_weights(algo):
     assert not same(train(3), train(4))
 
 
+def test_a_cpu_learner_flushes_denormals():
+    """Adam state decays into denormals; computing on them is ~100x slower on x86 (SAC 33 vs 53 updates/s)."""
+    torch.set_flush_denormal(False)  # as a fresh process starts (earlier tests built algorithms)
+    tiny = torch.full((8,), 1e-39)  # a denormal float32
+    assert (tiny * 1.0 != 0).all()
+    make_algorithm(small("sac"))
+    assert (tiny * 1.0 == 0).all() and (torch.full((8,), 1e-30) * 1.0 != 0).all()  # only below float32's normal range
+
+
 @pytest.mark.parametrize("algo", ALGOS)
 def test_state_dict_round_trip(algo):
     cfg = small(algo)
