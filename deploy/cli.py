@@ -110,6 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("what", choices=["sim", "learner", "transport", "e2e"])
     p.add_argument("--json", action="store_true", help="print a JSON list of records")
     p.add_argument("--seconds", type=float, default=None, help="time budget per measurement (learner, e2e)")
+    p.add_argument("--checkpoint", metavar="PATH", help="learner: also time this trained latest.pt with denormal "
+                   "flushing off and on")
 
     p = sub.add_parser("demo", help="a short scripted rollout rendered to a PNG (map, lidar, SLAM grid)")
     p.add_argument("--map", default="train")
@@ -285,7 +287,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         run(json_out=args.json)
     elif args.what == "learner":
         from learner.bench_learner import run as run_learner
-        run_learner(json_out=args.json, **({"seconds": args.seconds} if args.seconds else {}))
+        run_learner(json_out=args.json, checkpoint=args.checkpoint, **({"seconds": args.seconds} if args.seconds else {}))
     elif args.what == "transport":
         from deploy.bench_transport import run as run_transport
         run_transport(json_out=args.json)

@@ -11,7 +11,10 @@ Also, when available:
   `pip install stable-baselines3` to get these rows; its time includes its own buffer sampling,
   about 1% of an update at this size);
 - "lever" rows: the fused twin critic against two separate critics (forward + backward), and
-  fused against foreach Adam, so the speed levers stay measured.
+  fused against foreach Adam, so the speed levers stay measured;
+- with `checkpoint=PATH` (a run's latest.pt), the update rate of that trained state with denormal
+  flushing off and on: fresh networks have no denormals, a trained Adam state has many (see
+  `learner.algorithms.Algorithm`), so only a real checkpoint shows that lever.
 
 `run(json_out=True)` prints a JSON list; otherwise a rich table. `zenav bench learner` calls it.
 """
@@ -31,7 +34,7 @@ import torch
 from common.networks import FusedCritic, mlp
 from common.types import ACT_DIM, OBS_DIM, ReplaySample, TransitionBatch
 from learner.algorithms import make_algorithm
-from learner.config import ALGOS, algo_config
+from learner.config import ALGOS, AlgoConfig, algo_config
 
 WINDOWS = 5
 """Timed windows per measurement; the median window is reported."""
@@ -224,8 +227,56 @@ def _bench_levers(profile: str, seconds: float) -> list[dict[str, Any]]:
     return records
 
 
+def _denormal_share(algorithm: Any) -> float:
+    """Share of the optimizers' float32 state entries that are denormal (nonzero, below float32's normal range)."""
+    tiny = torch.finfo(torch.float32).tiny
+    total = denormal = 0
+    for optimizer in (algorithm.actor_optimizer, algorithm.qf_optimizer):
+        for state in optimizer.state.values():
+            for value in state.values():
+                if torch.is_tensor(value) and value.dtype == torch.float32 and value.numel() > 1:
+                    magnitude = value.abs()
+                    total += value.numel()
+                    denormal += int(((magnitude > 0) & (magnitude < tiny)).sum())
+    return denormal / total if total else 0.0
+
+
+def _bench_checkpoint(path: str, seconds: float) -> list[dict[str, Any]]:
+    """A trained checkpoint's `update` rate with denormal flushing off and on (interleaved windows)."""
+    from learner.checkpoint import load_checkpoint, restore  # noqa: PLC0415
+
+    checkpoint = load_checkpoint(path)
+    cfg = AlgoConfig(**{**checkpoint["config"]["algo"], "threads": 1, "device": "cpu"})
+    rng = np.random.default_rng(0)
+    batches = [_random_batch(rng, cfg.batch_size) for _ in range(BATCHES)]  # type: ignore[arg-type]
+    runners: list[Runner] = []
+    for flush in (False, True):
+        torch.set_flush_denormal(False)  # load the state as saved (flushing while loading would zero it)
+        algorithm = make_algorithm(cfg)
+        torch.set_flush_denormal(False)
+        restore(checkpoint, algorithm, None)
+        share = _denormal_share(algorithm)
+        counter = [0]
+
+        def step(algorithm: Any = algorithm, flush: bool = flush, counter: list[int] = counter) -> int:
+            torch.set_flush_denormal(flush)
+            algorithm.update(batches[counter[0] % BATCHES])
+            counter[0] += 1
+            return 1
+
+        runners.append(({"impl": "lever", "lever": f"trained_state_flush_denormal_{'on' if flush else 'off'}",
+                         "profile": cfg.profile, "bf16": bool(cfg.bf16),
+                         "algo": cfg.algo, "checkpoint": str(path), "denormal_share_at_load": share}, step))
+    try:
+        rates = _interleaved_rates([step for _, step in runners], seconds)
+    finally:
+        torch.set_flush_denormal(True)  # as every CPU Algorithm leaves it
+    return [{**record, "per_s": statistics.median(windows)} for (record, _), windows in zip(runners, rates)]
+
+
 def run(json_out: bool, seconds: float = 2.0, threads: Sequence[int] = (1, 2), profiles: Sequence[str] = ("paper",),
-        algos: Sequence[str] = ALGOS, sb3: bool = True, levers: bool = True) -> list[dict[str, Any]]:
+        algos: Sequence[str] = ALGOS, sb3: bool = True, levers: bool = True,
+        checkpoint: str | None = None) -> list[dict[str, Any]]:
     """Measure, print (JSON list or a rich table) and return the records.
 
     `seconds` is the budget per measured variant (warm-up plus WINDOWS windows); the windows of all
@@ -265,6 +316,8 @@ def run(json_out: bool, seconds: float = 2.0, threads: Sequence[int] = (1, 2), p
                 if levers:
                     records += [{**r, "bench": "learner", "threads": n_threads} for r in _bench_levers(profile, seconds / 2)]
         torch.set_num_threads(1)
+        if checkpoint is not None:
+            records += [{**r, "bench": "learner", "threads": 1} for r in _bench_checkpoint(checkpoint, seconds)]
         try:
             records += [{**r, "bench": "learner", "threads": 1} for r in _bench_replay(seconds)]
         except ImportError:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 
 import numpy as np
@@ -192,6 +193,27 @@ def test_a_cpu_learner_flushes_denormals():
     assert (tiny * 1.0 != 0).all()
     make_algorithm(small("sac"))
     assert (tiny * 1.0 == 0).all() and (torch.full((8,), 1e-30) * 1.0 != 0).all()  # only below float32's normal range
+
+
+def test_bench_times_a_trained_checkpoint_and_counts_its_denormals(tmp_path):
+    from learner.bench_learner import _bench_checkpoint
+    from learner.checkpoint import save_checkpoint
+
+    cfg = small("td3")
+    algorithm = make_algorithm(cfg)
+    for step in range(3):
+        algorithm.update(make_batch(step))
+    moments = [state["exp_avg"] for state in algorithm.qf_optimizer.state.values()]
+    total = sum(m.numel() for group in (algorithm.actor_optimizer, algorithm.qf_optimizer)
+                for state in group.state.values() for m in state.values() if m.numel() > 1)  # fmt: skip
+    torch.set_flush_denormal(False)
+    moments[0].view(-1)[:100] = 1e-39  # as decayed first moments of dead units look
+    path = save_checkpoint(tmp_path / "latest.pt", algorithm=algorithm, counters={"updates": 3},
+                           config={"algo": dataclasses.asdict(cfg)})
+    records = _bench_checkpoint(str(path), seconds=0.3)
+    assert [r["lever"] for r in records] == ["trained_state_flush_denormal_off", "trained_state_flush_denormal_on"]
+    assert all(r["per_s"] > 0 and r["denormal_share_at_load"] == pytest.approx(100 / total) for r in records)
+    assert (torch.full((2,), 1e-39) * 1.0 == 0).all()  # flushing is left on, as a CPU Algorithm sets it
 
 
 @pytest.mark.parametrize("algo", ALGOS)
