@@ -99,9 +99,13 @@ def open_session(config: Any, role: str, endpoints: list[str]) -> Any:
         return None
 
 
-def _pin_threads(threads: int) -> None:
+def _pin_threads(threads: int, flush_denormals: bool = False) -> None:
     import torch
 
+    if flush_denormals:  # before the first parallel op, so the intra-op threads inherit it
+        from learner.algorithms import flush_denormals as flush
+
+        flush()
     if threads > 0:
         torch.set_num_threads(threads)
         try:
@@ -183,7 +187,7 @@ def learner_main(cfg_dict: dict[str, Any], run_dir: str, listen: list[str], conn
     stop_on_signals(stop)
     watch_stop(stop)
     algo_cfg = cfg.algo_config()
-    _pin_threads(algo_cfg.threads or (1 if cfg.two_core else 0))
+    _pin_threads(algo_cfg.threads or (1 if cfg.two_core else 0), flush_denormals=algo_cfg.device == "cpu")
     max_steps, max_seconds = cfg.budget()
     service_cfg = dataclasses.replace(cfg.learner, max_env_steps=max_steps, max_seconds=max_seconds)
     env_cfg = cfg.env_config()

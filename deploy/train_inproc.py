@@ -23,7 +23,7 @@ from deploy.greedy_eval import GreedyEvaluator
 from deploy.inproc import InprocHub
 from deploy.progress import TrainProgress
 from deploy.runconfig import RunConfig, default_run_dir
-from learner.algorithms import make_algorithm
+from learner.algorithms import flush_denormals, make_algorithm
 from learner.metrics_log import MetricsLogger
 from learner.replay import ReplayBuffer
 from learner.service import Learner
@@ -37,6 +37,8 @@ def train_inproc(cfg: RunConfig, progress: bool | None = None) -> dict[str, Any]
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
     algo_cfg = cfg.algo_config()
+    if algo_cfg.device == "cpu":
+        flush_denormals()  # before the first parallel op, so torch's intra-op threads inherit it
     if algo_cfg.threads:
         torch.set_num_threads(algo_cfg.threads)
     max_steps, max_seconds = cfg.budget()
