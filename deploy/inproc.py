@@ -46,11 +46,14 @@ class _RateMeter:
 class CreditGate:
     """Cumulative-allowance flow control shared by both transports' sinks (CreditPublisher's contract).
 
-    `allowed` None means no limit (no credit received yet and no initial credit).
+    `allowed` None means no limit (no credit received yet and no initial credit). An initial credit
+    of 1 lets exactly the first frame out, so the learner hears of this actor and names it in its
+    credits; unlimited until then would let a new actor run thousands of steps ahead of the ratio.
     """
 
     def __init__(self, actor_id: str, initial_credit: int | None) -> None:
         self.actor_id = actor_id
+        self.initial_credit = initial_credit
         self.allowed = initial_credit
         self.sent = 0
         self._cond = threading.Condition()
@@ -61,12 +64,14 @@ class CreditGate:
         """Take new allowances; `epoch` names the learner process that sent them.
 
         Allowances count what *that* learner received, so when a different learner process takes
-        over (a restart or `--resume`), this actor's sent count starts again from zero.
+        over (a restart or `--resume`), this actor's sent count starts again from zero, and so does
+        its allowance (the old learner's cumulative figure would let it run far ahead).
         """
         with self._cond:
             if epoch is not None and epoch != self._epoch:
                 if self._epoch is not None:
                     self.sent = 0
+                    self.allowed = self.initial_credit
                 self._epoch = epoch
             if self.actor_id not in credits:
                 return  # actors not named keep their last allowance

@@ -333,7 +333,8 @@ def actor_main(actor_id: str, connect: list[str], run: str, num_envs: int, seed:
         return EXIT_ERROR
     with session:
         token = declare_alive(session, run, "actor", actor_id)  # membership: the learner sees us join/leave
-        sink = ZenohTransitionSink(session, run, actor_id)  # transitions/episodes -> learner; credits <- learner
+        # transitions/episodes -> learner; credits <- learner (the first frame goes out, the rest waits for credits)
+        sink = ZenohTransitionSink(session, run, actor_id, initial_credit=1)
         weights = ZenohWeightSource(session, run)  # weights <- learner (get, then subscription)
         actor = Actor(ActorConfig(actor_id=actor_id, num_envs=num_envs, seed=seed, steps_per_publish=steps_per_publish,
                                   weights_timeout_s=weights_timeout_s, env=env_cfg), sink, weights)

@@ -140,3 +140,21 @@ def test_credit_gate_rebases_when_another_learner_takes_over():
     gate.update({"a0": 10}, epoch=("host", 2))
     gate.consume(10)
     assert not gate.wait(timeout=0.01)  # same learner: no rebase
+
+
+def test_a_new_learner_that_does_not_name_the_actor_yet_allows_one_frame():
+    from deploy.inproc import CreditGate
+
+    gate = CreditGate("a0", initial_credit=1)
+    assert gate.wait(timeout=0.01)  # the first frame may go, so the learner hears of us
+    gate.consume(64)
+    assert not gate.wait(timeout=0.01)  # then nothing until credits name us
+    gate.update({"a0": 30_000}, epoch=("host", 1))
+    gate.consume(29_000)
+    gate.update({}, epoch=("host", 2))  # a resumed learner's keep-alive: it has not heard from us yet
+    assert gate.sent == 0 and gate.allowed == 1  # not the old learner's 30 000 against a sent count of 0
+    assert gate.wait(timeout=0.01)
+    gate.consume(64)
+    assert not gate.wait(timeout=0.01)
+    gate.update({"a0": 64 + 500}, epoch=("host", 2))
+    assert gate.wait(timeout=0.01)
