@@ -14,7 +14,7 @@ Also, when available:
   fused against foreach Adam, so the speed levers stay measured;
 - with `checkpoint=PATH` (a run's latest.pt), the update rate of that trained state with denormal
   flushing off and on: fresh networks have no denormals, a trained Adam state has many (see
-  `learner.algorithms.Algorithm`), so only a real checkpoint shows that lever.
+  `learner.algorithms.flush_denormals`), so only a real checkpoint shows that lever.
 
 `run(json_out=True)` prints a JSON list; otherwise a rich table. `zenav bench learner` calls it.
 """
@@ -241,11 +241,10 @@ def _denormal_share(algorithm: Any) -> float:
     return denormal / total if total else 0.0
 
 
-def _bench_checkpoint(path: str, seconds: float) -> list[dict[str, Any]]:
+def _bench_checkpoint(path: str, checkpoint: dict[str, Any], seconds: float) -> list[dict[str, Any]]:
     """A trained checkpoint's `update` rate with denormal flushing off and on (interleaved windows)."""
-    from learner.checkpoint import load_checkpoint, restore  # noqa: PLC0415
+    from learner.checkpoint import restore  # noqa: PLC0415
 
-    checkpoint = load_checkpoint(path)
     cfg = AlgoConfig(**{**checkpoint["config"]["algo"], "threads": 1, "device": "cpu"})
     rng = np.random.default_rng(0)
     batches = [_random_batch(rng, cfg.batch_size) for _ in range(BATCHES)]  # type: ignore[arg-type]
@@ -282,6 +281,11 @@ def run(json_out: bool, seconds: float = 2.0, threads: Sequence[int] = (1, 2), p
     `seconds` is the budget per measured variant (warm-up plus WINDOWS windows); the windows of all
     variants at one thread count are interleaved round by round.
     """
+    trained = None
+    if checkpoint is not None:  # a bad path or file fails now, before minutes of measuring
+        from learner.checkpoint import load_checkpoint  # noqa: PLC0415
+
+        trained = load_checkpoint(checkpoint)
     notes: list[str] = []
     have_sb3 = False
     if sb3:
@@ -316,8 +320,8 @@ def run(json_out: bool, seconds: float = 2.0, threads: Sequence[int] = (1, 2), p
                 if levers:
                     records += [{**r, "bench": "learner", "threads": n_threads} for r in _bench_levers(profile, seconds / 2)]
         torch.set_num_threads(1)
-        if checkpoint is not None:
-            records += [{**r, "bench": "learner", "threads": 1} for r in _bench_checkpoint(checkpoint, seconds)]
+        if checkpoint is not None and trained is not None:
+            records += [{**r, "bench": "learner", "threads": 1} for r in _bench_checkpoint(checkpoint, trained, seconds)]
         try:
             records += [{**r, "bench": "learner", "threads": 1} for r in _bench_replay(seconds)]
         except ImportError:
@@ -356,7 +360,9 @@ def _print_table(records: list[dict[str, Any]], notes: list[str]) -> None:
         for column in ("lever", "profile", "threads", "bf16", "per s"):
             levers.add_column(column)
         for r in lever_rows:
-            levers.add_row(r["lever"], r["profile"], str(r["threads"]), "on" if r["bf16"] else "off", f"{r['per_s']:.1f}")
+            label = r["lever"] + (f" ({r['denormal_share_at_load']:.1%} of the Adam state denormal)"
+                                  if "denormal_share_at_load" in r else "")
+            levers.add_row(label, r["profile"], str(r["threads"]), "on" if r["bf16"] else "off", f"{r['per_s']:.1f}")
         console.print(levers)
     for r in (r for r in records if r["impl"] == "replay"):
         detail = f"{r['samples_per_s']:.0f} batches of {r['batch_size']}/s, " if r["op"] == "sample" else f"chunks of {r['chunk']}, "

@@ -197,7 +197,7 @@ def test_a_cpu_learner_flushes_denormals():
 
 def test_bench_times_a_trained_checkpoint_and_counts_its_denormals(tmp_path):
     from learner.bench_learner import _bench_checkpoint
-    from learner.checkpoint import save_checkpoint
+    from learner.checkpoint import load_checkpoint, save_checkpoint
 
     cfg = small("td3")
     algorithm = make_algorithm(cfg)
@@ -210,7 +210,7 @@ def test_bench_times_a_trained_checkpoint_and_counts_its_denormals(tmp_path):
     moments[0].view(-1)[:100] = 1e-39  # as decayed first moments of dead units look
     path = save_checkpoint(tmp_path / "latest.pt", algorithm=algorithm, counters={"updates": 3},
                            config={"algo": dataclasses.asdict(cfg)})
-    records = _bench_checkpoint(str(path), seconds=0.3)
+    records = _bench_checkpoint(str(path), load_checkpoint(path), seconds=0.3)
     assert [r["lever"] for r in records] == ["trained_state_flush_denormal_off", "trained_state_flush_denormal_on"]
     assert all(r["per_s"] > 0 and r["denormal_share_at_load"] == pytest.approx(100 / total) for r in records)
     assert (torch.full((2,), 1e-39) * 1.0 == 0).all()  # flushing is left on, as a CPU Algorithm sets it
