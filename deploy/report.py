@@ -544,22 +544,65 @@ def _train_label(run_dir: Path) -> str:
     return run_dir.name
 
 
+CURVE_TITLES = {
+    "eval_success_rate": "greedy success rate, eval map", "eval/success_rate": "greedy success rate, eval map",
+    "success_rate": "success rate", "episode/success_rate": "training episodes: success rate (last 100)",
+    "episode/collision_rate": "training episodes: collision rate (last 100)", "episode_return": "episode return",
+    "episode/return": "training episodes: return (last 100)", "eval/return": "greedy return, eval map",
+}  # fmt: skip
+ALGO_COLOURS = {"SAC": "tab:blue", "TD3": "tab:orange", "DDPG": "tab:green"}
+REWARD_LINESTYLES = {"Dense": "-", "SLAM": "--", "Sparse": ":"}
+
+
+def _curve_style(label: str) -> dict[str, Any]:
+    """Colour by algorithm, line style by reward, for labels like 'SAC-Dense (sac-dense-s0)'; else matplotlib's cycle."""
+    algo, _, reward = label.split(" ")[0].partition("-")
+    style: dict[str, Any] = {}
+    if algo in ALGO_COLOURS:
+        style["color"] = ALGO_COLOURS[algo]
+    if reward in REWARD_LINESTYLES:
+        style["linestyle"] = REWARD_LINESTYLES[reward]
+    return style
+
+
 def _figure_learning_curves(path: Path, curves: dict[str, dict[str, list[tuple[float, float]]]]) -> list[str]:
     keys = [key for key in LEARNING_CURVE_KEYS if any(key in series for series in curves.values())]
     if not keys:
         return []
+    from matplotlib.ticker import FuncFormatter, PercentFormatter
+
     plt = _plt()
-    fig, axes = plt.subplots(1, len(keys), figsize=(5 * len(keys), 4), squeeze=False)
-    for ax, key in zip(axes[0], keys, strict=True):
+    cols = min(3, len(keys))
+    rows = math.ceil(len(keys) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.6 * rows + 0.9), squeeze=False)
+    handles: dict[str, Any] = {}
+    for ax, key in zip(axes.flat, keys):
         for label, series in curves.items():
             if key in series:
                 steps, values = zip(*series[key], strict=True)
-                ax.plot(steps, values, label=label, linewidth=1)
-        ax.set_xlabel("environment step")
-        ax.set_ylabel(key)
-        ax.legend(fontsize=7)
-    fig.suptitle("Learning curves from the training runs' metrics.jsonl", fontsize=10)
-    fig.tight_layout()
+                sparse = len(steps) <= 30  # evaluation points: mark them
+                (line,) = ax.plot(steps, values, label=label, linewidth=1.4, marker="o" if sparse else None,
+                                  markersize=3, **_curve_style(label))  # fmt: skip
+                handles.setdefault(label, line)
+        ax.set_title(CURVE_TITLES.get(key, key), fontsize=9)
+        ax.set_xlabel("environment steps")
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k"))
+        if key.endswith("_rate"):
+            ax.yaxis.set_major_formatter(PercentFormatter(1.0))
+            ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(keys):]:
+        ax.set_visible(False)
+    def order(label: str) -> tuple[int, int, str]:  # SAC, TD3, DDPG x Dense, SLAM, Sparse, then the rest
+        algo, _, reward = label.split(" ")[0].partition("-")
+        algos, rewards = list(ALGO_COLOURS), list(REWARD_LINESTYLES)
+        return (algos.index(algo) if algo in algos else 9, rewards.index(reward) if reward in rewards else 9, label)
+
+    labels = sorted(handles, key=order)
+    fig.legend([handles[k] for k in labels], labels, loc="lower center", ncol=min(len(labels), 3 if len(labels) == 9 else 5),
+               fontsize=8, frameon=False)  # fmt: skip
+    fig.suptitle("Learning curves (each run's metrics.jsonl): colour = algorithm, line style = reward", fontsize=10)
+    fig.tight_layout(rect=(0, 0.1 if len(handles) > 5 else 0.06, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return keys
