@@ -99,13 +99,9 @@ def open_session(config: Any, role: str, endpoints: list[str]) -> Any:
         return None
 
 
-def _pin_threads(threads: int, flush_denormals: bool = False) -> None:
+def _pin_threads(threads: int) -> None:
     import torch
 
-    if flush_denormals:  # before the first parallel op, so the intra-op threads inherit it
-        from learner.algorithms import flush_denormals as flush
-
-        flush()
     if threads > 0:
         torch.set_num_threads(threads)
         try:
@@ -174,7 +170,7 @@ def learner_main(cfg_dict: dict[str, Any], run_dir: str, listen: list[str], conn
     from deploy.runconfig import RunConfig
     from deploy.zenoh_transport import (MembershipWatcher, StatusServer, ZenohCreditPublisher, ZenohTransitionStream,
                                         ZenohWeightPublisher, declare_alive, make_config)
-    from learner.algorithms import DivergenceError, make_algorithm
+    from learner.algorithms import DivergenceError, flush_denormals, make_algorithm
     from learner.checkpoint import CheckpointError
     from learner.metrics_log import MetricsLogger
     from learner.replay import ReplayBuffer
@@ -187,7 +183,9 @@ def learner_main(cfg_dict: dict[str, Any], run_dir: str, listen: list[str], conn
     stop_on_signals(stop)
     watch_stop(stop)
     algo_cfg = cfg.algo_config()
-    _pin_threads(algo_cfg.threads or (1 if cfg.two_core else 0), flush_denormals=algo_cfg.device == "cpu")
+    if algo_cfg.device == "cpu":
+        flush_denormals()  # before the first parallel op, so torch's intra-op threads inherit it
+    _pin_threads(algo_cfg.threads or (1 if cfg.two_core else 0))
     max_steps, max_seconds = cfg.budget()
     service_cfg = dataclasses.replace(cfg.learner, max_env_steps=max_steps, max_seconds=max_seconds)
     env_cfg = cfg.env_config()

@@ -554,9 +554,15 @@ ALGO_COLOURS = {"SAC": "tab:blue", "TD3": "tab:orange", "DDPG": "tab:green"}
 REWARD_LINESTYLES = {"Dense": "-", "SLAM": "--", "Sparse": ":"}
 
 
-def _curve_style(label: str) -> dict[str, Any]:
-    """Colour by algorithm, line style by reward, for labels like 'SAC-Dense (sac-dense-s0)'; else matplotlib's cycle."""
+def _algo_reward(label: str) -> tuple[str, str]:
+    """('SAC', 'Dense') from a curve label like 'SAC-Dense (sac-dense-s0)'."""
     algo, _, reward = label.split(" ")[0].partition("-")
+    return algo, reward
+
+
+def _curve_style(label: str) -> dict[str, Any]:
+    """Colour by algorithm, line style by reward; labels that are not 'ALGO-Reward ...' get matplotlib's cycle."""
+    algo, reward = _algo_reward(label)
     style: dict[str, Any] = {}
     if algo in ALGO_COLOURS:
         style["color"] = ALGO_COLOURS[algo]
@@ -593,9 +599,10 @@ def _figure_learning_curves(path: Path, curves: dict[str, dict[str, list[tuple[f
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(keys):]:
         ax.set_visible(False)
+    algos, rewards = list(ALGO_COLOURS), list(REWARD_LINESTYLES)
+
     def order(label: str) -> tuple[int, int, str]:  # SAC, TD3, DDPG x Dense, SLAM, Sparse, then the rest
-        algo, _, reward = label.split(" ")[0].partition("-")
-        algos, rewards = list(ALGO_COLOURS), list(REWARD_LINESTYLES)
+        algo, reward = _algo_reward(label)
         return (algos.index(algo) if algo in algos else 9, rewards.index(reward) if reward in rewards else 9, label)
 
     labels = sorted(handles, key=order)

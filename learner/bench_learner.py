@@ -250,9 +250,8 @@ def _bench_checkpoint(path: str, checkpoint: dict[str, Any], seconds: float) -> 
     batches = [_random_batch(rng, cfg.batch_size) for _ in range(BATCHES)]  # type: ignore[arg-type]
     runners: list[Runner] = []
     for flush in (False, True):
-        torch.set_flush_denormal(False)  # load the state as saved (flushing while loading would zero it)
-        algorithm = make_algorithm(cfg)
-        torch.set_flush_denormal(False)
+        algorithm = make_algorithm(cfg)  # (this turns flushing on)
+        torch.set_flush_denormal(False)  # load the state as saved: flushing while loading would zero it
         restore(checkpoint, algorithm, None)
         share = _denormal_share(algorithm)
         counter = [0]

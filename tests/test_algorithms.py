@@ -187,7 +187,7 @@ def test_same_seed_same_weights(algo):
 
 
 def test_a_cpu_learner_flushes_denormals():
-    """Adam state decays into denormals; computing on them is ~100x slower on x86 (SAC 33 vs 53 updates/s)."""
+    """Adam state decays into denormals, and x86 computes on them slowly (a trained SAC: 31 vs 50 updates/s)."""
     torch.set_flush_denormal(False)  # as a fresh process starts (earlier tests built algorithms)
     tiny = torch.full((8,), 1e-39)  # a denormal float32
     assert (tiny * 1.0 != 0).all()

@@ -143,6 +143,7 @@ def test_a_raised_budget_continues_the_trained_configs(experiment, toml, tmp_pat
     shutil.copytree(experiment[0], out)
     one = dict(algos=("td3",), rewards=("dense",), seeds=(0,))
     before = manifest(out)["configs"]["td3-dense-s0"]
+    other_before = manifest(out)["configs"]["sac-dense-s0"]
     run_experiment(tiny_spec(out, toml, steps=600, **one))
     assert "raising the steps budget per config from 300 to 600" in capsys.readouterr().out
     data = manifest(out)
@@ -158,7 +159,7 @@ def test_a_raised_budget_continues_the_trained_configs(experiment, toml, tmp_pat
     steps = [row["step"] for row in curve]
     assert steps == sorted(steps) and steps[0] <= before["env_steps"] < 600 <= steps[-1]  # one curve, both attempts
     untouched = data["configs"]["sac-dense-s0"]  # not in this run's grid: a later run continues it
-    assert untouched["state"] == "training" and untouched["env_steps"] == before["env_steps"]
+    assert untouched["state"] == "training" and untouched["env_steps"] == other_before["env_steps"]
 
 
 def test_cli_reports_bad_names(tmp_path, capsys) -> None:
