@@ -146,6 +146,12 @@ class LearnerServiceConfig:
     1e6-row buffer (`save_replay`) 3.8 s and 298 MB, so with it on choose ~300 s (about 1.3%)."""
     checkpoint_every_updates: int = 0
     """Also write it every this many updates (0: off)."""
+    snapshot_every_s: float = 0.0
+    """Keep the greedy policy every this many wall-clock seconds as run_dir/snapshots/s<seconds>.pt (0: off).
+
+    A snapshot is the checkpoint's policy entry with the run's counters and clock (tens of kB at the
+    small profile, ~1 ms to write), so `zenav eval --checkpoint` reads it and `zenav bench solve`
+    evaluates the learning curve after the run, without an evaluation competing with training."""
     log_every: int = 500
     """Log metrics every this many updates."""
     log_every_s: float = 30.0
@@ -202,7 +208,7 @@ class LearnerServiceConfig:
         for name in ("samples_per_insert_tolerance", "log_every_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"learner {name} must be positive, got {getattr(self, name)}")
-        for name in ("checkpoint_every_s", "checkpoint_every_updates", "idle_wait_s", "credit_floor"):
+        for name in ("checkpoint_every_s", "checkpoint_every_updates", "snapshot_every_s", "idle_wait_s", "credit_floor"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"learner {name} must be >= 0, got {getattr(self, name)}")
 

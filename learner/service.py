@@ -42,8 +42,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from zenav.common.config import ConfigError, from_dict
+from zenav.common.policy_file import POLICY_KEY, policy_entry
 from zenav.common.sim import EnvConfig, observation_bounds
 from zenav.common.types import (OUTCOMES, CreditPublisher, EpisodeSummary, SenderRestart, StopReason, TransitionBatch, TransitionStream,
                           WeightPublisher)
@@ -155,6 +157,9 @@ class Learner:
         self._started = False
         self._run_start = clock()
         self._last_checkpoint_t = clock()
+        self._next_snapshot_s = float(service_cfg.snapshot_every_s)
+        """Seconds into the run at which the next policy snapshot is due."""
+        self.snapshots: list[Path] = []
         self._last_log_t = clock()
         self._last_log_updates = 0
         self._rate_marks: deque[tuple[float, int, int]] = deque(maxlen=11)  # (time, updates, env_steps), ~1 s apart
@@ -264,6 +269,8 @@ class Learner:
             self.log_metrics()
         if self.cfg.checkpoint_every_s > 0 and now - self._last_checkpoint_t >= self.cfg.checkpoint_every_s:
             self.checkpoint()
+        if self.cfg.snapshot_every_s > 0 and now - self._run_start >= self._next_snapshot_s:
+            self.snapshot(now)
         return len(items) + updates
 
     def _in_range(self, batch: TransitionBatch) -> np.ndarray:
@@ -625,6 +632,32 @@ class Learner:
             log.warning("checkpoint written again after %d failed tries: %s", self.checkpoint_failures, path)
             self._checkpoint_error = None
         self.last_checkpoint = path
+        return path
+
+    def snapshot(self, now: float | None = None) -> Path | None:
+        """Write the current greedy policy to run_dir/snapshots/s<seconds into the run>.pt (see snapshot_every_s).
+
+        The file holds the checkpoint's policy entry, the run config and the counters plus
+        `wall_time` (time.time()) and `run_seconds`, so `load_policy` reads it like latest.pt."""
+        now = self.clock() if now is None else now
+        seconds = now - self._run_start
+        every = self.cfg.snapshot_every_s
+        self._next_snapshot_s = (math.floor(seconds / every) + 1) * every if every > 0 else math.inf
+        if self.updates != self._published_updates:  # like a checkpoint: the weights get a version of their own
+            self.publish_weights(self.version + 1)
+        msg = self.algorithm.weights_message(self.version)
+        counters = {**self._counters(), "wall_time": time.time(), "run_seconds": seconds}
+        path = self.run_dir / "snapshots" / f"s{int(round(seconds)):06d}.pt"
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            torch.save({POLICY_KEY: policy_entry(msg), "algo": self.algorithm.name, "counters": counters,
+                        "config": {**self.run_config, "algo": dataclasses.asdict(self.algo_cfg)}}, tmp)
+            os.replace(tmp, path)
+        except OSError as err:
+            log.error("policy snapshot not written: %s", err)
+            return None
+        self.snapshots.append(path)
         return path
 
     def resume(self, run_dir: str | Path | None = None) -> bool:

@@ -414,3 +414,30 @@ def test_a_checkpoint_labels_the_weights_it_holds_with_their_own_version(tmp_pat
     assert [m.version for m in weights.messages][-1] == 2 and float(weights.messages[-1].state["param"][0]) == 4.0
     learner.checkpoint()  # nothing new since: no new version
     assert learner.version == 2 and load_checkpoint(tmp_path / "latest.pt")["policy"]["version"] == 2
+
+
+def test_policy_snapshots_follow_the_run_clock_and_load_like_a_checkpoint(tmp_path: Path):
+    from zenav.actors.evaluate import load_policy
+    from zenav.learner.algorithms import make_algorithm
+    from zenav.learner.config import algo_config
+
+    now = [100.0]
+    cfg = algo_config("sac", "small", hidden=(32, 32), batch_size=16, learning_starts=16)
+    algorithm = make_algorithm(cfg, obs_dim=OBS, act_dim=ACT)
+    service = LearnerServiceConfig(snapshot_every_s=10, weights_every=1000, checkpoint_every_s=0, log_every_s=1e9,
+                                   samples_per_insert=16)
+    stream = FakeStream()
+    learner = Learner(cfg, service, algorithm, ReplayBuffer(1000, OBS, ACT), stream, FakeWeights(), None, None,
+                      tmp_path, clock=lambda: now[0])
+    learner.start()
+    for _ in range(8):  # 4 s per step: snapshots are due at 10, 20 and 30 s into the run, once each
+        now[0] += 4.0
+        stream.push("a", 0, batch(16))
+        learner.step()
+    names = sorted(p.name for p in (tmp_path / "snapshots").glob("*.pt"))
+    assert names == ["s000012.pt", "s000020.pt", "s000032.pt"]
+    policy, config = load_policy(tmp_path / "snapshots" / "s000032.pt")
+    assert config["counters"]["run_seconds"] == 32.0 and config["counters"]["updates"] == learner.updates > 0
+    obs = np.random.default_rng(0).uniform(0, 1, (4, OBS)).astype(np.float32)
+    np.testing.assert_allclose(policy.act(obs, "greedy", np.random.default_rng(0)), algorithm.greedy_action(obs), atol=1e-6)
+    assert policy.version == learner.version  # the snapshot's weights carry a version of their own
