@@ -393,9 +393,11 @@ def sample_eval_protocol(
     start_clearance: float = 0.45,
     goal_clearance: float = 0.35,
     min_distance: float = 1.0,
-    max_distance: float = 6.0,
+    max_distance: float = math.inf,
 ) -> tuple[tuple[float, float, float], np.ndarray]:
-    """A fixed start (the map's, or one sampled) and `num_goals` seeded goals reachable from it (§5.2)."""
+    """A fixed start (the map's, or one sampled) and `num_goals` seeded goals reachable from it (§5.2), drawn
+    uniformly over the reachable free space `min_distance`-`max_distance` from the start (default: the whole
+    reachable map, so an evaluation drives through all of it)."""
     rng = np.random.default_rng(seed)
     if nav_map.start is not None:
         start = nav_map.start
