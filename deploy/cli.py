@@ -143,14 +143,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--transport", choices=["zenoh", "inproc"], default="zenoh")
     p.add_argument("--actors", type=nonnegative_int)
 
-    p = sub.add_parser("bench", help="benchmarks: sim | learner | transport | e2e | soak")
-    p.add_argument("what", choices=["sim", "learner", "transport", "e2e", "soak"])
-    p.add_argument("--minutes", type=positive_float, default=30.0, help="soak: length of the sampled run (default 30)")
+    p = sub.add_parser("bench", help="benchmarks: sim | learner | transport | e2e | soak | solve")
+    p.add_argument("what", choices=["sim", "learner", "transport", "e2e", "soak", "solve"])
+    p.add_argument("--minutes", type=positive_float, default=None,
+                   help="soak: length of the sampled run (default 30); solve: training per seed (default 10)")
     p.add_argument("--json", action="store_true", help="print a JSON list of records")
     p.add_argument("--seconds", type=positive_float, default=None, help="time budget per measurement (learner, e2e)")
     p.add_argument("--world", action="store_true", help="sim: also time dynamics + 4 movers and procedural worlds")
     p.add_argument("--checkpoint", metavar="PATH", help="learner: also time this trained latest.pt with denormal "
                    "flushing off and on")
+    p.add_argument("--seeds", default="0,1,2", help="solve: comma-separated training seeds (default 0,1,2)")
+    p.add_argument("--train-args", default="", metavar="'FLAGS'",
+                   help="solve: the `zenav train` flags of the config to time, quoted (default: none, i.e. the defaults)")
+    p.add_argument("--label", default="default", help="solve: the config's name in the results (default: default)")
+    p.add_argument("--out", default="docs/results/solve", help="solve: results folder (default docs/results/solve)")
+    p.add_argument("--snapshot-every", type=positive_float, default=30.0,
+                   help="solve: seconds between policy snapshots, the learning curve's resolution (default 30)")
+    p.add_argument("--peer", choices=["sb3", "none"], default="sb3",
+                   help="solve: also time Stable-Baselines3's SAC the same way (default sb3)")
+    p.add_argument("--keep-runs", metavar="DIR", help="solve: keep the run directories here (default: a temporary folder)")
 
     p = sub.add_parser("demo", help="a short scripted rollout rendered to a PNG (map, lidar, SLAM grid)")
     p.add_argument("--map", default="train")
@@ -359,7 +370,19 @@ def cmd_bench(args: argparse.Namespace) -> int:
         run_transport(json_out=args.json)
     elif args.what == "soak":
         from zenav.deploy.bench.soak import run as run_soak
-        run_soak(minutes=args.minutes, json_out=args.json)
+        run_soak(minutes=args.minutes or 30.0, json_out=args.json)
+    elif args.what == "solve":
+        from zenav.deploy.bench.solve import SolveError, parse_train_args, run as run_solve
+        try:
+            seeds = [int(part) for part in args.seeds.split(",") if part.strip()]
+        except ValueError:
+            raise SystemExit(f"zenav bench: error: --seeds must be comma-separated integers, got {args.seeds!r}") from None
+        try:
+            run_solve(seeds, args.minutes or 10.0, args.snapshot_every, parse_train_args(args.train_args), args.label,
+                      Path(args.out), peer=args.peer, keep_runs=Path(args.keep_runs) if args.keep_runs else None,
+                      json_out=args.json)
+        except SolveError as err:
+            raise SystemExit(f"zenav bench solve: {err}") from None
     else:
         from zenav.deploy.bench.e2e import run as run_e2e
         run_e2e(json_out=args.json, **({"seconds": args.seconds} if args.seconds else {}))

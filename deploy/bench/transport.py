@@ -10,6 +10,11 @@ For 1, 2 and 4 actor processes (spawn start method, one session each) this measu
   times; each actor decodes it and reports now - the frame's send time. A round's latency is the
   slowest actor's; the record holds the median round (target <= 20 ms).
 
+- weight fan-out: the same ~2 MB message to 8 and 16 lightweight subscriber processes (a session
+  and a subscriber that decodes, nothing else), all peers of the learner's session; a round's
+  latency is the last subscriber's receive time minus the send time (what one broadcast costs
+  when a learner feeds that many actors directly, docs/SCALING.md).
+
 Everything stays on 127.0.0.1 with multicast scouting off.
 """
 
@@ -31,6 +36,7 @@ from zenav.common.types import ACT_DIM, OBS_DIM, TransitionBatch, WeightsMessage
 
 RUN = "bench"
 ACTOR_COUNTS = (1, 2, 4)
+FANOUT_COUNTS = (8, 16)
 TRANSITIONS_TARGET = 100_000
 LATENCY_TARGET_MS = 20.0
 PAPER_HIDDEN = (800, 600)
@@ -188,6 +194,75 @@ def measure(actors: int, seconds: float = 3.0, batch_size: int = 128, weight_rou
     }
 
 
+def _subscriber_main(endpoint: str, sub_id: str, rounds: int, results: Any) -> None:
+    """A lightweight weights subscriber: decode each message, report its latency (receive - send time)."""
+    import zenoh
+
+    from zenav.deploy.transport.zenoh import make_config
+
+    with zenoh.open(make_config("peer", connect=[endpoint])) as session:
+        sub = session.declare_subscriber(keys.weights(RUN), zenoh.handlers.FifoChannel(16))
+        results.put(("ready", sub_id, None))
+        for _ in range(rounds):
+            try:
+                sample = sub.handler.recv()
+            except zenoh.ZError:
+                break
+            frame = codec.decode(sample.payload.to_bytes(), RUN)
+            results.put(("weights", sub_id, (frame.seq, time.time() - frame.meta["time"])))
+        results.put(("done", sub_id, None))
+        sub.undeclare()
+
+
+def measure_fanout(subscribers: int, rounds: int = 9, gap_s: float = 0.5) -> dict[str, Any]:
+    """One record: latency of a ~2 MB weights broadcast to `subscribers` processes (median and max round)."""
+    import zenoh
+
+    from zenav.deploy.transport.zenoh import ZenohWeightPublisher, make_config
+
+    ctx = mp.get_context("spawn")
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    results = ctx.Queue()
+    with zenoh.open(make_config("peer", listen=[endpoint])) as session:
+        weights = ZenohWeightPublisher(session, RUN)
+        procs = [ctx.Process(target=_subscriber_main, args=(endpoint, f"sub-{i}", rounds, results), daemon=True)
+                 for i in range(subscribers)]
+        for proc in procs:
+            proc.start()
+        try:
+            _expect(results, "ready", subscribers, timeout=120)
+            time.sleep(1.0)  # let every subscriber's declaration reach the publisher
+            for version in range(rounds):
+                weights.publish(paper_weights(version))
+                time.sleep(gap_s)
+            rounds_seen: dict[int, list[float]] = {}
+            done, deadline = 0, time.monotonic() + 60
+            while done < subscribers and time.monotonic() < deadline:
+                try:
+                    tag, _, value = results.get(timeout=1.0)
+                except queue.Empty:
+                    continue
+                if tag == "weights":
+                    rounds_seen.setdefault(value[0], []).append(value[1] * 1e3)
+                elif tag == "done":
+                    done += 1
+        finally:
+            for proc in procs:
+                proc.join(10)
+                if proc.is_alive():
+                    proc.kill()
+            weights.close()
+    complete = [lat for lat in rounds_seen.values() if len(lat) == subscribers]
+    slowest = [max(lat) for lat in complete]
+    return {
+        "kind": "fanout", "subscribers": subscribers, "rounds": len(slowest), "rounds_sent": rounds,
+        "weights_bytes": len(codec.encode_weights(RUN, "learner", 0, paper_weights(0))),
+        "latency_last_ms": round(statistics.median(slowest), 2) if slowest else None,
+        "latency_last_max_ms": round(max(slowest), 2) if slowest else None,
+        "latency_median_subscriber_ms": round(statistics.median(statistics.median(lat) for lat in complete), 2) if complete else None,
+    }
+
+
 def _expect(results: Any, tag: str, count: int, timeout: float) -> None:
     deadline, seen = time.monotonic() + timeout, 0
     while seen < count:
@@ -204,6 +279,8 @@ def _expect(results: Any, tag: str, count: int, timeout: float) -> None:
 def run(json_out: bool = False) -> list[dict[str, Any]]:
     """Measure 1, 2 and 4 actors; print a table (or, with json_out, a JSON list) and return the records."""
     records = [measure(actors) for actors in ACTOR_COUNTS]
+    fanout = [measure_fanout(count) for count in FANOUT_COUNTS]
+    records += fanout
     stamp(records)
     if json_out:
         import json
@@ -217,11 +294,18 @@ def run(json_out: bool = False) -> list[dict[str, Any]]:
                       caption=f"targets: >= {TRANSITIONS_TARGET:,} transitions/s, <= {LATENCY_TARGET_MS:g} ms median for ~2 MB weights")
         for column in ("actors", "transitions/s", "missing", "bad", "weights MB", "weights ms", "max ms", "ok"):
             table.add_column(column, justify="right")
-        for r in records:
+        for r in records[: len(ACTOR_COUNTS)]:
             table.add_row(str(r["actors"]), f"{r['transitions_per_s']:,.0f}", str(r["missing_frames"]), str(r["bad_frames"]),
                           f"{r['weights_bytes'] / 1e6:.2f}", f"{r['weights_latency_ms']}", f"{r['weights_latency_max_ms']}",
                           "yes" if r["meets_targets"] else "no")
         Console().print(table)
+        fan = Table(title="weights fan-out, ~2 MB to N subscriber processes (peers of the learner)")
+        for column in ("subscribers", "rounds", "last subscriber, median ms", "max ms", "median subscriber ms"):
+            fan.add_column(column, justify="right")
+        for r in fanout:
+            fan.add_row(str(r["subscribers"]), f"{r['rounds']}/{r['rounds_sent']}", str(r["latency_last_ms"]),
+                        str(r["latency_last_max_ms"]), str(r["latency_median_subscriber_ms"]))
+        Console().print(fan)
     return records
 
 

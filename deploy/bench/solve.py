@@ -1,0 +1,318 @@
+"""`zenav bench solve`: wall-clock time from a fresh start to a policy that solves the validation map.
+
+For each seed it launches a real `zenav train` (a subprocess, the same command a user runs, with
+the flags in `--train-args`) for `--minutes` of wall clock, with the learner keeping its greedy
+policy every `--snapshot-every` seconds (`snapshot_every_s`) and the in-training evaluation off.
+After the run, every snapshot is evaluated on the validation map (its 64 fixed goals, the
+`zenav eval` protocol), so the learning curve costs the run nothing: nothing evaluates while it
+trains. The figures per seed: the seconds (from the launch of the process, so start-up and the
+warm-up count), env steps and updates at which the greedy policy first reaches 80%, 90% and 95%
+on `validation`, and the final policy's success on `validation` and on the test map `cluttered`
+(evaluated once, at the end).
+
+The peer (`--peer sb3`, on by default): Stable-Baselines3's SAC on the single Gymnasium env
+(`zenav/Nav-v0`, train map, dense reward), the same hidden sizes, batch, replay capacity,
+warm-up, learning rate and target entropy as the zenav run, one update per env step (SB3's
+default), the same wall clock, snapshotted and evaluated the same way (its `predict(...,
+deterministic=True)` drives the same episodes). Its process runs alone on the machine, like
+each zenav run.
+
+Results are resumable: each (label, kind, seed) is written to `<out>/<label>/<kind>-seed<k>.json`
+as it finishes and skipped when the file is there; `<out>/<label>/summary.json` holds the
+medians and ranges and `<out>/solve.png` the curves of every label in `<out>`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shlex
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+THRESHOLDS = (0.80, 0.90, 0.95)
+VALIDATION = "validation"
+FINAL_MAPS = ("validation", "cluttered")
+
+
+class SolveError(RuntimeError):
+    """A training or peer process that failed; the message names its log."""
+
+
+def first_reach(curve: list[dict[str, Any]], threshold: float) -> dict[str, Any] | None:
+    """The first point of `curve` (sorted by time) whose success is at least `threshold`, or None."""
+    for point in sorted(curve, key=lambda p: p["t"]):
+        if point["success"] >= threshold - 1e-9:
+            return {key: point[key] for key in ("t", "env_steps", "updates")}
+    return None
+
+
+def _evaluate(policy: Any, env_cfg: Any, map_name: str, episodes: int) -> dict[str, float]:
+    import dataclasses
+
+    from zenav.actors.evaluate import protocol, run_episodes
+    from zenav.common.maps import load_map
+
+    cfg = dataclasses.replace(env_cfg, map=map_name)
+    nav_map = load_map(map_name)
+    start, goals, _ = protocol(nav_map, episodes, 0, cfg)
+    outcomes = [r["outcome"] for r in run_episodes(policy, cfg, nav_map, start, goals, seed=0)]
+    return {"success": outcomes.count("success") / len(outcomes), "collision": outcomes.count("collision") / len(outcomes)}
+
+
+class _SB3Greedy:
+    """An SB3 model behind the interface the evaluation loop drives (`obs_dim`, `act(obs, "greedy", rng)`)."""
+
+    def __init__(self, path: Path) -> None:
+        from stable_baselines3 import SAC
+
+        self.model = SAC.load(path, device="cpu")
+        self.obs_dim = int(self.model.observation_space.shape[0])
+        self.version = -1
+
+    def act(self, obs: np.ndarray, mode: str, rng: np.random.Generator) -> np.ndarray:
+        action, _ = self.model.predict(obs, deterministic=True)
+        return np.asarray(action, np.float32)
+
+
+def _snapshots(run_dir: Path) -> list[Path]:
+    return sorted((run_dir / "snapshots").glob("s*.pt")) + sorted((run_dir / "snapshots").glob("s*.zip"))
+
+
+def evaluate_run(kind: str, run_dir: Path, launched: float, episodes: int, env_cfg: Any | None = None,
+                 log: Any = print) -> dict[str, Any]:
+    """The learning curve on the validation map from a run's snapshots, and the final policy on FINAL_MAPS."""
+    from zenav.actors.evaluate import eval_env_config, load_policy
+
+    curve = []
+    snaps = _snapshots(run_dir)
+    if not snaps:
+        raise SolveError(f"{run_dir}: the run left no policy snapshots (see its log)")
+    for i, path in enumerate(snaps):
+        if kind == "zenav":
+            policy, config = load_policy(path)
+            counters = config["counters"]
+            env = eval_env_config(config, VALIDATION)
+        else:
+            policy, env = _SB3Greedy(path), env_cfg
+            counters = json.loads(path.with_suffix(".json").read_text())
+        result = _evaluate(policy, env, VALIDATION, episodes)
+        curve.append({"t": round(counters["wall_time"] - launched, 1), "env_steps": int(counters["env_steps"]),
+                      "updates": int(counters["updates"]), **result})
+        log(f"  {kind} {path.name} ({i + 1}/{len(snaps)}): {curve[-1]['t']:.0f} s, {curve[-1]['env_steps']} env steps, "
+            f"{curve[-1]['updates']} updates -> {100 * result['success']:.1f}% on {VALIDATION}")
+    if kind == "zenav":
+        final_policy, config = load_policy(run_dir / "latest.pt")
+        final_env = lambda name: eval_env_config(config, name)  # noqa: E731
+    else:
+        final_policy, final_env = _SB3Greedy(snaps[-1]), (lambda name: env_cfg)
+    final = {name: _evaluate(final_policy, final_env(name), name, episodes) for name in FINAL_MAPS}
+    return {"curve": curve, "reach": {f"{int(100 * th)}": first_reach(curve, th) for th in THRESHOLDS}, "final": final}
+
+
+def _run_logged(argv: list[str], log_path: Path, deadline_s: float) -> None:
+    with log_path.open("w") as out:
+        proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT)
+        try:
+            code = proc.wait(timeout=deadline_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+            raise SolveError(f"{' '.join(argv[:4])}... ran past {deadline_s:.0f} s; its log: {log_path}") from None
+    if code != 0:
+        tail = log_path.read_text()[-1500:]
+        raise SolveError(f"{' '.join(argv[:4])}... exited {code}; its log {log_path} ends:\n{tail}")
+
+
+def train_zenav(seed: int, minutes: float, snapshot_every: float, train_args: list[str], run_dir: Path) -> float:
+    """One `zenav train` from scratch; returns its launch time (time.time())."""
+    argv = [sys.executable, "-m", "zenav", "train", "--minutes", str(minutes), "--seed", str(seed),
+            "--run-dir", str(run_dir), "--eval-every", "0", "--snapshot-every-s", str(snapshot_every),
+            "--no-progress", "--run", f"solve{os.getpid()}", *train_args]
+    run_dir.mkdir(parents=True, exist_ok=True)
+    launched = time.time()
+    _run_logged(argv, run_dir / "train.log", deadline_s=minutes * 60 + 300)
+    return launched
+
+
+def peer_settings(train_args: list[str]) -> dict[str, Any]:
+    """The algorithm settings the zenav run used (its RunConfig with the same flags), for the SB3 peer."""
+    from zenav.deploy.cli import _run_config, build_parser
+
+    args = build_parser().parse_args(["train", *train_args])
+    cfg = _run_config(args)
+    algo = cfg.algo_config()
+    if algo.algo != "sac":
+        raise SolveError(f"the SB3 peer is SAC; these train args select {algo.algo}")
+    return {"hidden": list(algo.hidden), "batch_size": algo.batch_size, "buffer_size": algo.buffer_size,
+            "learning_starts": algo.learning_starts, "lr": algo.actor_lr, "gamma": algo.gamma, "tau": algo.tau,
+            "target_entropy": algo.target_entropy, "map": cfg.map, "reward": cfg.reward}
+
+
+def train_sb3(seed: int, minutes: float, snapshot_every: float, settings: dict[str, Any], run_dir: Path) -> float:
+    run_dir.mkdir(parents=True, exist_ok=True)
+    launched = time.time()
+    argv = [sys.executable, "-m", "zenav.deploy.bench.solve_sb3", json.dumps({
+        "seed": seed, "seconds": minutes * 60, "snapshot_every": snapshot_every, "launched": launched,
+        "out": str(run_dir), **settings})]
+    _run_logged(argv, run_dir / "train.log", deadline_s=minutes * 60 + 300)
+    return launched
+
+
+def summarise(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Medians and ranges over seeds of the times (and steps, updates) to each threshold and of the finals."""
+    out: dict[str, Any] = {"seeds": [r["seed"] for r in records]}
+    for th in THRESHOLDS:
+        key = f"{int(100 * th)}"
+        reached = [r["reach"][key] for r in records]
+        got = [x for x in reached if x is not None]
+        entry: dict[str, Any] = {"reached": f"{len(got)}/{len(reached)}"}
+        for field in ("t", "env_steps", "updates"):
+            # a seed that never reached it counts as "after the budget" (inf) in the median
+            values = [x[field] if x is not None else math.inf for x in reached]
+            entry[f"median_{field}"] = float(np.median(values)) if values else None
+            entry[f"min_{field}"], entry[f"max_{field}"] = (min(values), max(values)) if values else (None, None)
+        out[key] = entry
+    for name in FINAL_MAPS:
+        values = [r["final"][name]["success"] for r in records]
+        out[f"final_{name}"] = {"median": float(np.median(values)), "min": min(values), "max": max(values)}
+    out["best_validation"] = float(np.median([max(p["success"] for p in r["curve"]) for r in records]))
+    return out
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, float) and math.isinf(value):
+        return None  # "never reached" (reached says how many did)
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def plot(out: Path) -> Path | None:
+    """out/solve.png: validation success against wall-clock minutes, one line per seed, a colour per label and kind."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = sorted(out.glob("*/*-seed*.json"))
+    if not files:
+        return None
+    fig, ax = plt.subplots(figsize=(8, 4.8))
+    colours: dict[str, Any] = {}
+    for path in files:
+        rec = json.loads(path.read_text())
+        name = f"{rec['label']} ({rec['kind']})"
+        colour = colours.setdefault(name, f"C{len(colours) % 10}")
+        pts = sorted(rec["curve"], key=lambda p: p["t"])
+        ax.plot([p["t"] / 60 for p in pts], [100 * p["success"] for p in pts], color=colour, alpha=0.8,
+                label=name if colours[name] == colour and name not in ax.get_legend_handles_labels()[1] else None)
+    for th in THRESHOLDS:
+        ax.axhline(100 * th, color="grey", lw=0.6, ls=":")
+    ax.set_xlabel("wall-clock minutes from launch")
+    ax.set_ylabel(f"greedy success on {VALIDATION} (64 goals), %")
+    ax.set_ylim(0, 101)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title("zenav bench solve: one line per seed")
+    fig.tight_layout()
+    path = out / "solve.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: list[str], label: str, out: Path,
+        peer: str = "sb3", episodes: int = 64, keep_runs: Path | None = None, json_out: bool = False) -> dict[str, Any]:
+    from zenav.deploy.bench.provenance import machine_info
+
+    if not seeds:
+        raise SolveError("no seeds to run (--seeds must be at least 1)")
+    if not minutes > 0 or not snapshot_every > 0:
+        raise SolveError(f"--minutes and --snapshot-every must be positive, got {minutes} and {snapshot_every}")
+    label_dir = Path(out) / label
+    label_dir.mkdir(parents=True, exist_ok=True)
+    kinds = ["zenav"] + (["sb3"] if peer == "sb3" else [])
+    settings = peer_settings(train_args) if "sb3" in kinds else None
+    scratch = Path(keep_runs) if keep_runs else Path(tempfile.mkdtemp(prefix="zenav-solve-"))
+    results: dict[str, list[dict[str, Any]]] = {kind: [] for kind in kinds}
+    for seed in seeds:
+        for kind in kinds:
+            path = label_dir / f"{kind}-seed{seed}.json"
+            if path.is_file():
+                print(f"{label} {kind} seed {seed}: done before ({path}), skipped", file=sys.stderr)
+                results[kind].append(json.loads(path.read_text()))
+                continue
+            run_dir = scratch / f"{label}-{kind}-seed{seed}-{int(time.time())}"
+            print(f"{label} {kind} seed {seed}: training {minutes} min in {run_dir} ...", file=sys.stderr, flush=True)
+            t0 = time.time()
+            if kind == "zenav":
+                launched = train_zenav(seed, minutes, snapshot_every, train_args, run_dir)
+                env_cfg = None
+            else:
+                from zenav.common.sim import EnvConfig
+
+                launched = train_sb3(seed, minutes, snapshot_every, settings, run_dir)  # type: ignore[arg-type]
+                env_cfg = EnvConfig(map=settings["map"], reward=settings["reward"])  # type: ignore[index]
+            trained_s = time.time() - t0
+            print(f"{label} {kind} seed {seed}: evaluating its snapshots on {VALIDATION} ...", file=sys.stderr, flush=True)
+            evaluated = evaluate_run(kind, run_dir, launched, episodes, env_cfg,
+                                     log=lambda line: print(line, file=sys.stderr, flush=True))
+            record = {"label": label, "kind": kind, "seed": seed, "minutes": minutes, "snapshot_every_s": snapshot_every,
+                      "train_args": train_args if kind == "zenav" else settings, "train_wall_s": round(trained_s, 1),
+                      **evaluated, "machine": machine_info()}
+            path.write_text(json.dumps(_jsonable(record), indent=1))
+            results[kind].append(record)
+            reach = record["reach"]["95"]
+            print(f"{label} {kind} seed {seed}: 95% at {reach['t'] if reach else 'never'} s; final "
+                  + ", ".join(f"{m} {100 * record['final'][m]['success']:.1f}%" for m in FINAL_MAPS), file=sys.stderr)
+    summary = {"label": label, "minutes": minutes, "train_args": train_args,
+               **{kind: summarise(recs) for kind, recs in results.items()}}
+    if "sb3" in summary:
+        z, s = summary["zenav"]["95"]["median_t"], summary["sb3"]["95"]["median_t"]
+        summary["speedup_to_95"] = (s / z) if (z and s and math.isfinite(z) and math.isfinite(s)) else None
+    (label_dir / "summary.json").write_text(json.dumps(_jsonable(summary), indent=1))
+    plot(Path(out))
+    if json_out:
+        print(json.dumps(_jsonable(summary), indent=1))
+    else:
+        _print_table(summary)
+    return summary
+
+
+def _print_table(summary: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"bench solve: {summary['label']} ({summary['minutes']} min per seed)")
+    for col in ("run", "seeds", *(f"to {k}% (s)" for k in ("80", "90", "95")), "best val.", "final val.", "final cluttered"):
+        table.add_column(col)
+    for kind in ("zenav", "sb3"):
+        if kind not in summary:
+            continue
+        s = summary[kind]
+
+        def cell(key: str) -> str:
+            e = s[key]
+            if not math.isfinite(e["median_t"] if e["median_t"] is not None else math.inf):
+                return f"never ({e['reached']})"
+            return f"{e['median_t']:.0f} [{e['min_t']:.0f}-{e['max_t'] if math.isfinite(e['max_t']) else 'never'}] ({e['reached']})"
+
+        table.add_row(kind, str(len(s["seeds"])), cell("80"), cell("90"), cell("95"), f"{100 * s['best_validation']:.1f}%",
+                      f"{100 * s['final_validation']['median']:.1f}%", f"{100 * s['final_cluttered']['median']:.1f}%")
+    Console().print(table)
+    if summary.get("speedup_to_95"):
+        Console().print(f"median time to 95%: zenav {summary['speedup_to_95']:.1f}x faster than SB3")
+
+
+def parse_train_args(text: str) -> list[str]:
+    return shlex.split(text or "")

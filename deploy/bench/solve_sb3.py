@@ -1,0 +1,64 @@
+"""The SB3 peer of `zenav bench solve`, run as its own process: `python -m zenav.deploy.bench.solve_sb3 '<json>'`.
+
+Stable-Baselines3's SAC on the single Gymnasium env `zenav/Nav-v0` with the settings the zenav
+run used (hidden sizes, batch, replay capacity, warm-up, learning rate, gamma, tau, target
+entropy), one gradient update per env step (SB3's default `train_freq=1, gradient_steps=1`),
+torch's default thread count, until `seconds` after `launched` (the wall clock of the parent's
+launch, so start-up counts as it does for zenav). Every `snapshot_every` seconds it saves the
+model (`snapshots/s<seconds>.zip`, without its replay buffer) and its counters beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+
+def main(spec: dict[str, Any]) -> int:
+    import gymnasium as gym
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    import zenav  # noqa: F401  (registers zenav/Nav-v0)
+
+    out = Path(spec["out"])
+    snaps = out / "snapshots"
+    snaps.mkdir(parents=True, exist_ok=True)
+    launched, budget, every = float(spec["launched"]), float(spec["seconds"]), float(spec["snapshot_every"])
+    env = gym.make("zenav/Nav-v0", map=spec["map"], reward=spec["reward"])
+    model = SAC("MlpPolicy", env, learning_rate=spec["lr"], buffer_size=int(spec["buffer_size"]),
+                learning_starts=int(spec["learning_starts"]), batch_size=int(spec["batch_size"]), tau=spec["tau"],
+                gamma=spec["gamma"], target_entropy=float(spec["target_entropy"]), seed=int(spec["seed"]),
+                policy_kwargs={"net_arch": list(spec["hidden"])}, device="cpu", verbose=0)
+
+    class Snapshots(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.next_at = every
+
+        def save(self, seconds: float) -> None:
+            name = f"s{int(round(seconds)):06d}"
+            self.model.save(snaps / f"{name}.zip", exclude=["replay_buffer"])
+            (snaps / f"{name}.json").write_text(json.dumps({
+                "wall_time": time.time(), "run_seconds": seconds, "env_steps": int(self.num_timesteps),
+                "updates": int(self.model._n_updates)}))
+
+        def _on_step(self) -> bool:
+            seconds = time.time() - launched
+            if seconds >= self.next_at:
+                self.next_at = (int(seconds // every) + 1) * every
+                self.save(seconds)
+            return seconds < budget
+
+    callback = Snapshots()
+    model.learn(total_timesteps=10**9, callback=callback)
+    callback.save(time.time() - launched)  # the final policy
+    print(json.dumps({"env_steps": int(model.num_timesteps), "updates": int(model._n_updates)}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(json.loads(sys.argv[1])))

@@ -1,0 +1,72 @@
+"""`zenav bench solve`: the pieces with hand-computed values, and one tiny real run end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from zenav.deploy.bench import solve
+
+
+def _curve(points):
+    return [{"t": t, "env_steps": 100 * i, "updates": 50 * i, "success": s, "collision": 0.0}
+            for i, (t, s) in enumerate(points)]
+
+
+def test_first_reach_is_the_earliest_point_at_or_above_the_threshold():
+    curve = _curve([(30, 0.5), (60, 0.9), (90, 0.85), (120, 0.953125)])
+    assert solve.first_reach(curve, 0.90) == {"t": 60, "env_steps": 100, "updates": 50}
+    assert solve.first_reach(list(reversed(curve)), 0.95) == {"t": 120, "env_steps": 300, "updates": 150}
+    assert solve.first_reach(curve, 0.96) is None
+    assert solve.first_reach(_curve([(10, 61 / 64)]), 0.95) is not None  # 61/64 = 95.3%: reached
+
+
+def test_summary_counts_a_seed_that_never_got_there_as_after_the_budget():
+    def record(seed, curve):
+        return {"seed": seed, "curve": curve, "reach": {f"{int(100 * th)}": solve.first_reach(curve, th) for th in solve.THRESHOLDS},
+                "final": {"validation": {"success": curve[-1]["success"]}, "cluttered": {"success": 0.9 + 0.01 * seed}}}
+
+    records = [record(0, _curve([(30, 0.8), (60, 0.96)])), record(1, _curve([(30, 0.9), (90, 0.97)])),
+               record(2, _curve([(30, 0.5), (60, 0.7)]))]
+    summary = solve.summarise(records)
+    assert summary["95"]["reached"] == "2/3"
+    assert summary["95"]["median_t"] == 90  # median of 60, 90 and never
+    assert summary["95"]["max_t"] == math.inf
+    assert summary["80"]["median_t"] == 30 and summary["80"]["reached"] == "2/3"
+    assert summary["final_cluttered"] == {"median": 0.91, "min": 0.9, "max": 0.92}
+    assert summary["best_validation"] == 0.96
+    assert json.loads(json.dumps(solve._jsonable(summary)))["95"]["max_t"] is None
+
+
+def test_bad_arguments_are_refused_with_a_reason(tmp_path: Path):
+    with pytest.raises(solve.SolveError, match="seeds"):
+        solve.run([], 1.0, 10.0, [], "x", tmp_path, peer="none")
+    with pytest.raises(solve.SolveError, match="positive"):
+        solve.run([0], 0.0, 10.0, [], "x", tmp_path, peer="none")
+    with pytest.raises(solve.SolveError, match="SAC"):
+        solve.peer_settings(["--algo", "td3"])
+
+
+def test_peer_gets_the_zenav_runs_network_batch_and_rates():
+    settings = solve.peer_settings(["--hidden", "128,128", "--batch-size", "64", "--critic-lr", "1e-3"])
+    assert settings["hidden"] == [128, 128] and settings["batch_size"] == 64
+    assert settings["lr"] == 3e-4 and settings["target_entropy"] == -3.0 and settings["map"] == "train"
+
+
+@pytest.mark.slow
+def test_a_tiny_real_run_gives_a_curve_finals_a_summary_and_a_figure(tmp_path: Path):
+    out = tmp_path / "solve"
+    summary = solve.run([0], 0.25, 5.0, ["--hidden", "32,32", "--learning-starts", "200"], "tiny", out, peer="none",
+                        episodes=8, keep_runs=tmp_path / "runs")
+    record = json.loads((out / "tiny" / "zenav-seed0.json").read_text())
+    times = [p["t"] for p in record["curve"]]
+    assert len(times) >= 2 and times == sorted(times) and times[0] > 5.0  # seconds from launch: start-up counts
+    assert all(0.0 <= p["success"] <= 1.0 for p in record["curve"])
+    assert record["curve"][-1]["updates"] > 0 and set(record["final"]) == {"validation", "cluttered"}
+    assert summary["zenav"]["seeds"] == [0] and (out / "solve.png").stat().st_size > 1000
+    # resumable: a second call with the same label finds the seed done and trains nothing
+    again = solve.run([0], 0.25, 5.0, ["--hidden", "32,32"], "tiny", out, peer="none", episodes=8)
+    assert again["zenav"] == summary["zenav"]
