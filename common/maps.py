@@ -41,7 +41,7 @@ import cv2
 import numpy as np
 import yaml
 
-STATIC_MAPS = ("train", "sparse", "cluttered", "validation", "empty")
+STATIC_MAPS = ("train", "sparse", "cluttered", "validation", "empty", "rooms")
 DYNAMIC_SUFFIX = "-dynamic"
 DYNAMIC_MOVERS = {"count": 4, "radius": 0.25, "speed": (0.2, 0.5), "motion": "turns", "turn_rate": 0.2}
 """The movers of the built-in `-dynamic` variants: walking-pace discs the size of a person (docs/WORLD.md)."""

@@ -33,7 +33,7 @@ MOVER_MOTIONS = ("turns", "waypoints")
 @dataclass
 class EnvConfig:
     map: str = "train"
-    """Built-in map name (train, sparse, cluttered, validation, empty; each also as X-dynamic),
+    """Built-in map name (train, sparse, cluttered, validation, empty, rooms; each also as X-dynamic),
     procedural:<scattered|aisles|rooms|narrow|mixed>, or a native/ROS map YAML path."""
     reward: str = "dense"
     """sparse | slam | dense (Table 2)."""

@@ -117,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("eval", help="evaluate a checkpoint's greedy policy on a map (64 episodes)")
     p.add_argument("--checkpoint", required=True, help="a latest.pt, or a run directory")
-    p.add_argument("--map", default="sparse", help="train|sparse|cluttered|FILE.yaml (default: sparse)")
+    p.add_argument("--map", default="sparse", help="a built-in map (train|sparse|cluttered|validation|rooms|empty, each also X-dynamic) or FILE.yaml (default: sparse)")
     p.add_argument("--episodes", type=positive_int, default=64)
     p.add_argument("--out", required=True, help="output directory (episodes.json/.csv, summary.json, meta.json)")
     p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the goal sample for maps that ship none, and of lidar noise")

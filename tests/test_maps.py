@@ -16,7 +16,7 @@ def write(tmp_path, name, text):
     return path
 
 
-@pytest.mark.parametrize("name", ["train", "sparse", "cluttered", "empty"])
+@pytest.mark.parametrize("name", ["train", "sparse", "cluttered", "empty", "validation", "rooms"])
 def test_builtin_maps_load_with_eval_protocol(name):
     m = load_map(name)
     assert m.segments.shape[1] == 4 and len(m.segments) >= 4
