@@ -1,6 +1,5 @@
 """Statistics across seeds (deploy/experiment/seed_stats.py) against hand-computed values."""
 
-import math
 
 import numpy as np
 import pytest
