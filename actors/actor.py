@@ -4,6 +4,9 @@ It depends only on Protocols (common/types.py): a `WeightSource` for policy weig
 `TransitionSink` for experience. The same class runs inside `zenav train --transport inproc`
 (stepped in turn with the learner) and as its own process over Zenoh (`run`).
 
+n-step returns (Ape-X) are computed here, before publishing, when the learner's weights ask for
+n > 1 (meta "n_step" and "gamma", so a remote actor needs no algorithm config): `NStepReturns`.
+
 Call order: `start()` (fetches the first weights, resets the envs), then `step()` as often as
 wanted (or `run(stop_event)`), then `close()`.
 """
@@ -20,7 +23,7 @@ from gymnasium.vector import AutoresetMode
 
 from zenav.common.config import from_dict
 from zenav.common.env import NavVectorEnv
-from zenav.actors.policy import Policy, PolicyLimits, uniform_actions
+from zenav.actors.policy import Policy, PolicyLimits, return_settings, uniform_actions
 from zenav.common.sim import EnvConfig
 from zenav.common.types import ACT_DIM, OBS_DIM, EpisodeSummary, TransitionBatch, TransitionSink, WeightSource
 
@@ -86,6 +89,74 @@ class _Episodes:
         return done
 
 
+Rows = tuple[np.ndarray, ...]
+"""Transition columns: obs, actions, rewards, next_obs, terminations, truncations (and discounts for n-step rows)."""
+
+
+class NStepReturns:
+    """n-step returns (Ape-X) for K robots stepped in lockstep: each robot's last n (obs, action, reward).
+
+    Each step's rows are (o_t, a_t, R = sum_{k<m} gamma^k r_(t+k), o_(t+m), terminated, truncated,
+    discount gamma^m), m = n while the episode goes on. A robot whose episode ends (goal, collision or
+    step limit) flushes every pending row at once, the one starting k steps before the end with m = k + 1,
+    ending with the episode's flags: terminated rows do not bootstrap, truncated ones bootstrap from the
+    real final observation. So every env step still gives exactly one row, only up to n - 1 steps later.
+    """
+
+    def __init__(self, n: int, gamma: float) -> None:
+        self.n, self.gamma = int(n), float(gamma)
+        self.count: np.ndarray | None = None
+        """Pending steps per robot (< n between steps); the newest sits in slot n - 1, the oldest in n - count."""
+
+    def _allocate(self, obs: np.ndarray, actions: np.ndarray) -> None:
+        k = obs.shape[0]
+        self.obs = np.zeros((self.n, *obs.shape), dtype=np.float32)
+        self.actions = np.zeros((self.n, *actions.shape), dtype=np.float32)
+        self.rewards = np.zeros((self.n, k), dtype=np.float64)
+        self.count = np.zeros(k, dtype=np.int64)
+
+    def add(self, obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, real_next: np.ndarray,
+            terminated: np.ndarray, truncated: np.ndarray) -> Rows:
+        """One step of all robots; returns the rows it completes (possibly none)."""
+        if self.count is None:
+            self._allocate(obs, actions)
+        assert self.count is not None
+        for window, new in ((self.obs, obs), (self.actions, actions), (self.rewards, rewards)):
+            window[:-1] = window[1:]  # n is small: shifting beats ring-index bookkeeping
+            window[-1] = new
+        self.count += 1
+        done = np.asarray(terminated | truncated, dtype=bool)
+        full = (self.count == self.n) & ~done
+        slots = np.arange(self.n)[:, None]
+        emit = (done & (slots >= self.n - self.count)) | (full & (slots == 0))  # (n, K)
+        rows = self._rows(emit, real_next, terminated, truncated)
+        self.count[done] = 0
+        self.count[full] -= 1
+        return rows
+
+    def drain(self, next_obs: np.ndarray) -> Rows:
+        """Every pending row, cut short and bootstrapping from `next_obs` (the robots' current observations):
+        a row of m < n steps is still a correct m-step target. For the end of a run or a change of n."""
+        if self.count is None:
+            return ()
+        emit = np.arange(self.n)[:, None] >= self.n - self.count
+        flags = np.zeros(self.count.shape, dtype=bool)
+        rows = self._rows(emit, next_obs, flags, flags)
+        self.count[:] = 0
+        return rows
+
+    def _rows(self, emit: np.ndarray, next_obs: np.ndarray, terminated: np.ndarray, truncated: np.ndarray) -> Rows:
+        returns = np.empty_like(self.rewards)
+        acc = np.zeros(self.rewards.shape[1])
+        for j in range(self.n - 1, -1, -1):  # R_j = r_j + gamma R_(j+1): the return from slot j to the newest step
+            acc = self.rewards[j] + self.gamma * acc
+            returns[j] = acc
+        robot, slot = np.nonzero(emit.T)  # robot by robot, oldest row first
+        discounts = np.power(self.gamma, self.n - slot).astype(np.float32)
+        return (self.obs[slot, robot], self.actions[slot, robot], returns[slot, robot].astype(np.float32),
+                np.asarray(next_obs)[robot], np.asarray(terminated)[robot], np.asarray(truncated)[robot], discounts)
+
+
 class Actor:
     def __init__(self, cfg: ActorConfig, sink: TransitionSink, weights: WeightSource) -> None:
         self.cfg = cfg
@@ -98,7 +169,9 @@ class Actor:
         self.env_steps = 0
         self.episodes_done = 0
         self._episodes: _Episodes | None = None
-        self._pending: list[tuple[np.ndarray, ...]] = []
+        self._pending: list[Rows] = []
+        self._returns: NStepReturns | None = None
+        """n-step returns when the learner's weights ask for n > 1; None: one-step rows, as the paper."""
         self._obs: np.ndarray | None = None
         self._rate_t0 = time.monotonic()
         self._rate_steps = 0
@@ -129,6 +202,7 @@ class Actor:
                     raise TimeoutError(f"{self.cfg.actor_id}: no acceptable weights within {self.cfg.weights_timeout_s:.0f} s") from err
                 time.sleep(0.2)
         self.version = msg.version
+        self._set_returns(msg.meta)
         env_cfg = self.cfg.env
         if env_cfg is None:
             if "env" not in msg.meta:
@@ -152,6 +226,21 @@ class Actor:
                 self._refuse_weights(msg, err)
                 return
             self.version = msg.version
+            self._set_returns(msg.meta)
+
+    def _set_returns(self, meta: dict) -> None:
+        """Follow the learner's n-step settings (checked with the weights); a change first sends what is pending."""
+        n_step, gamma = return_settings(meta, self.limits)
+        wanted = (n_step, gamma) if n_step > 1 else None
+        if wanted == (None if self._returns is None else (self._returns.n, self._returns.gamma)):
+            return
+        self._drain_returns()
+        self.flush()  # a frame's rows are all one-step or all carry discounts
+        self._returns = NStepReturns(n_step, gamma) if n_step > 1 else None
+
+    def _drain_returns(self) -> None:
+        if self._returns is not None and self._obs is not None:
+            self._pending.append(self._returns.drain(self._obs))
 
     def step(self, credit_timeout: float | None = None) -> int:
         """One env step of all robots (publishing when a frame is full); returns env steps done (0 if held back)."""
@@ -173,7 +262,8 @@ class Actor:
         if done.any():  # SAME_STEP autoreset: the real last observation is in final_obs
             real_next = next_obs.copy()
             real_next[done] = info["final_obs"][done]
-        self._pending.append((obs, actions, reward.astype(np.float32), real_next, terminated, truncated))
+        rows = (obs, actions, reward.astype(np.float32), real_next, terminated, truncated)
+        self._pending.append(rows if self._returns is None else self._returns.add(*rows))
         self._episodes.add(reward, info)
         if done.any():
             final = info["final_info"]
@@ -192,9 +282,10 @@ class Actor:
         return k
 
     def flush(self) -> None:
-        if not self._pending:
+        cols = list(zip(*(rows for rows in self._pending if rows)))
+        self._pending.clear()
+        if not cols or sum(len(part) for part in cols[2]) == 0:  # n-step windows still filling: nothing to send
             return
-        cols = list(zip(*self._pending))
         batch = TransitionBatch(
             obs=np.concatenate(cols[0]).astype(np.float32, copy=False).reshape(-1, OBS_DIM),
             actions=np.concatenate(cols[1]).astype(np.float32, copy=False).reshape(-1, ACT_DIM),
@@ -202,8 +293,8 @@ class Actor:
             next_obs=np.concatenate(cols[3]).astype(np.float32, copy=False).reshape(-1, OBS_DIM),
             terminations=np.concatenate(cols[4]),
             truncations=np.concatenate(cols[5]),
+            discounts=np.concatenate(cols[6]) if len(cols) > 6 else None,
         )
-        self._pending.clear()
         self.sink.publish_transitions(batch, self.version)
 
     def run(self, stop: threading.Event) -> None:
@@ -213,6 +304,7 @@ class Actor:
         budget = self.cfg.max_env_steps
         while not stop.is_set() and (budget is None or self.env_steps < budget):
             self.step(credit_timeout=0.5)
+        self._drain_returns()  # the rows still in n-step windows go out cut short
         self.flush()
 
     def close(self) -> None:

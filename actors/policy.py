@@ -11,7 +11,8 @@ obs/act dims, exploration noise) and loads `msg.state`; `load(msg)` swaps in new
 Every message is checked against the actor's own `PolicyLimits` before anything is allocated
 (`check`): the algorithm, obs/act dims equal to the actor's env, at most `max_layers` hidden
 layers of at most `max_width` units, at most `max_params` parameters in all, and every tensor
-of `msg.state` with exactly the name, shape and dtype that meta implies. A refused message
+of `msg.state` with exactly the name, shape and dtype that meta implies, and the n-step settings
+(`return_settings`) in range. A refused message
 raises ValueError and leaves the loaded network as it was (docs/THREATS.md).
 
 All exploration noise comes from the numpy Generator passed in, so an actor's randomness is one
@@ -46,6 +47,8 @@ class PolicyLimits:
     max_width: int = 4096
     max_params: int = 4_000_000
     max_exploration_noise: float = 10.0
+    max_n_step: int = 100
+    """Longest n-step return an actor computes (zenav.learner.config.MAX_N_STEP)."""
 
 
 def actor_params(algo: str, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> int:
@@ -102,6 +105,7 @@ class Policy:
         noise = msg.meta.get("exploration_noise", 0.1)
         if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not 0 <= noise <= limits.max_exploration_noise:
             raise ValueError(f"weights meta exploration_noise {noise!r} outside [0, {limits.max_exploration_noise}]")
+        return_settings(msg.meta, limits)
         with torch.device("meta"):
             expected = {name: tuple(t.shape) for name, t in build_actor(algo, obs_dim, act_dim, hidden).state_dict().items()}
         state = msg.state
@@ -170,6 +174,18 @@ class Policy:
     def uniform(self, count: int, rng: np.random.Generator) -> np.ndarray:
         """`count` uniform random actions in [-1, 1] (the warm-up before learning starts)."""
         return uniform_actions(count, self.act_dim, rng)
+
+
+def return_settings(meta: dict[str, Any], limits: PolicyLimits | None = None) -> tuple[int, float]:
+    """(n_step, gamma) of the returns the learner wants (meta "n_step", "gamma"); a learner from before n-step
+    returns sends neither: (1, 1.0), one-step rows, whose gamma is never used. ValueError if out of range."""
+    limits = limits or PolicyLimits()
+    n_step, gamma = meta.get("n_step", 1), meta.get("gamma", 1.0)
+    if isinstance(n_step, bool) or not isinstance(n_step, int) or not 1 <= n_step <= limits.max_n_step:
+        raise ValueError(f"weights meta n_step {n_step!r} outside 1 to {limits.max_n_step}")
+    if isinstance(gamma, bool) or not isinstance(gamma, (int, float)) or not 0 <= gamma <= 1:
+        raise ValueError(f"weights meta gamma {gamma!r} outside [0, 1]")
+    return n_step, float(gamma)
 
 
 def uniform_actions(count: int, act_dim: int, rng: np.random.Generator) -> np.ndarray:

@@ -156,6 +156,8 @@ def encode_transitions(run: str, sender: str, seq: int, policy_version: int, bat
         "terminations": _array(batch.terminations, DTYPES["bool"]),
         "truncations": _array(batch.truncations, DTYPES["bool"]),
     }
+    if batch.discounts is not None:  # n-step rows only: a one-step frame stays what older learners read
+        body["discounts"] = _array(batch.discounts, DTYPES["float32"])
     return _frame("transitions", run, sender, seq, policy_version, body, extra, env_steps_per_s)
 
 
@@ -325,21 +327,31 @@ _TRANSITION_FIELDS = {
     "terminations": ("bool", ()),
     "truncations": ("bool", ()),
 }
+_OPTIONAL_TRANSITION_FIELDS = {
+    "discounts": ("float32", ()),  # gamma^m of n-step rows; absent: one-step rows (an older or n_step=1 actor)
+}
+
+
+def _transition_array(raw: Any, name: str, dtype_name: str, tail: tuple[int, ...]) -> np.ndarray:
+    arr = _decode_array(raw, name)
+    if arr.dtype.name != dtype_name:
+        raise FrameError(WRONG_DTYPE, f"{name} is {arr.dtype.name}, expected {dtype_name}")
+    if arr.ndim != 1 + len(tail) or arr.shape[1:] != tail:
+        raise FrameError(WRONG_DIMS, f"{name} has shape {arr.shape}, expected (N, {', '.join(map(str, tail))})".replace(", )", ")"))
+    return arr
 
 
 def _transitions_body(body: Any) -> TransitionBatch:
     if not isinstance(body, dict):
         raise FrameError(BAD_FIELD, f"transitions body is {type(body).__name__}")
     arrays: dict[str, np.ndarray] = {}
-    for name, (dtype_name, tail) in _TRANSITION_FIELDS.items():
+    for name, spec in _TRANSITION_FIELDS.items():
         if name not in body:
             raise FrameError(MISSING_FIELD, f"body.{name}")
-        arr = _decode_array(body[name], name)
-        if arr.dtype.name != dtype_name:
-            raise FrameError(WRONG_DTYPE, f"{name} is {arr.dtype.name}, expected {dtype_name}")
-        if arr.ndim != 1 + len(tail) or arr.shape[1:] != tail:
-            raise FrameError(WRONG_DIMS, f"{name} has shape {arr.shape}, expected (N, {', '.join(map(str, tail))})".replace(", )", ")"))
-        arrays[name] = arr
+        arrays[name] = _transition_array(body[name], name, *spec)
+    for name, spec in _OPTIONAL_TRANSITION_FIELDS.items():
+        if name in body:
+            arrays[name] = _transition_array(body[name], name, *spec)
     lengths = {name: arr.shape[0] for name, arr in arrays.items()}
     if len(set(lengths.values())) != 1:
         raise FrameError(WRONG_DIMS, f"arrays of different lengths {lengths}")

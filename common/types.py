@@ -32,11 +32,16 @@ class TransitionBatch(NamedTuple):
     next_obs: np.ndarray  # (N, OBS_DIM) float32, the real next observation (not the reset one)
     terminations: np.ndarray  # (N,) bool: goal or collision
     truncations: np.ndarray  # (N,) bool: step limit
+    discounts: np.ndarray | None = None  # (N,) float32 gamma^m of an m-step row (n-step returns); None: one-step rows
 
     @property
     def size(self) -> int:
         """Number of transitions (`len()` stays the NamedTuple's field count, so `_replace` works)."""
         return int(self.rewards.shape[0])
+
+    def rows(self, index: slice | np.ndarray) -> TransitionBatch:
+        """The rows `index` selects (a slice or a boolean mask) of every array field; a None field stays None."""
+        return TransitionBatch(*(None if part is None else np.asarray(part)[index] for part in self))
 
 
 OUTCOMES = ("success", "collision", "timeout")
@@ -147,13 +152,17 @@ class WeightPublisher(Protocol):
 
 
 class ReplaySample(NamedTuple):
-    """A uniform sample from the replay buffer, as the update functions take it (numpy, float32)."""
+    """A sample from the replay buffer, as the update functions take it (numpy, float32); the optional
+    fields are None unless the run uses n-step returns or prioritized replay."""
 
     obs: np.ndarray  # (B, OBS_DIM)
     actions: np.ndarray  # (B, ACT_DIM)
     rewards: np.ndarray  # (B,)
     next_obs: np.ndarray  # (B, OBS_DIM)
     terminations: np.ndarray  # (B,) float32 1.0 where the episode really ended (not on truncation)
+    discounts: np.ndarray | None = None  # (B,) float32 gamma^m per row (n-step returns); None: the algorithm's gamma
+    weights: np.ndarray | None = None  # (B,) float32 importance-sampling weights (prioritized replay); None: uniform
+    indices: np.ndarray | None = None  # (B,) int64 replay rows sampled, for writing priorities back (prioritized replay)
 
 
 class CreditPublisher(Protocol):

@@ -36,6 +36,10 @@ from zenav.common.types import ACT_DIM, OBS_DIM, ReplaySample, WeightsMessage
 from zenav.learner.config import AlgoConfig
 
 
+_CORE_FIELDS = ("obs", "actions", "rewards", "next_obs", "terminations")
+"""The ReplaySample fields every batch has (the others are None unless n-step or prioritized replay is on)."""
+
+
 class BadBatchError(ValueError):
     """A replay batch with NaN/inf values or wrong shapes; the update is refused before any change."""
 
@@ -117,8 +121,10 @@ class Algorithm:
 
     # -- the update ---------------------------------------------------------------------------
 
-    def update(self, batch: ReplaySample) -> dict[str, float]:
-        """One gradient step on a numpy batch; returns scalar metrics."""
+    def update(self, batch: ReplaySample) -> dict[str, Any]:
+        """One gradient step on a numpy batch; returns scalar metrics, and for a batch with importance
+        weights (prioritized replay) also "td_errors": the (B,) float32 numpy |TD error| per row, the
+        new priorities (the mean over the critics of |Q_i(s, a) - target|)."""
         raise NotImplementedError
 
     def _autocast(self) -> AbstractContextManager[Any]:
@@ -126,8 +132,8 @@ class Algorithm:
         return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16, enabled=self.config.bf16)
 
     def _tensors(self, batch: ReplaySample) -> tuple[torch.Tensor, ...]:
-        """The batch as float32 tensors on the device, after shape and NaN/inf checks."""
-        arrays = {name: np.asarray(getattr(batch, name), dtype=np.float32) for name in ReplaySample._fields}
+        """The batch's five core fields as float32 tensors on the device, after shape and NaN/inf checks."""
+        arrays = {name: np.asarray(getattr(batch, name), dtype=np.float32) for name in _CORE_FIELDS}
         size = arrays["rewards"].shape[0] if arrays["rewards"].ndim == 1 else -1
         expected = {"obs": (size, self.obs_dim), "actions": (size, self.act_dim), "rewards": (size,),
                     "next_obs": (size, self.obs_dim), "terminations": (size,)}
@@ -136,7 +142,40 @@ class Algorithm:
                 raise BadBatchError(f"replay batch field {name} has shape {arrays[name].shape}, expected {shape}")
             if not np.isfinite(arrays[name]).all():
                 raise BadBatchError(f"replay batch field {name} contains NaN or inf; update refused")
-        return tuple(torch.from_numpy(arrays[name]).to(self.device) for name in ReplaySample._fields)
+        return tuple(torch.from_numpy(arrays[name]).to(self.device) for name in _CORE_FIELDS)
+
+    def _optional(self, batch: ReplaySample) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """(discounts, weights) as (B,) tensors, each None where the batch has none; BadBatchError if malformed."""
+        size = np.shape(batch.rewards)[0]
+        tensors: list[torch.Tensor | None] = []
+        for name in ("discounts", "weights"):
+            value = getattr(batch, name, None)
+            if value is None:
+                tensors.append(None)
+                continue
+            array = np.asarray(value, dtype=np.float32)
+            if array.shape != (size,) or not np.isfinite(array).all():
+                raise BadBatchError(f"replay batch field {name} has shape {array.shape} or holds NaN/inf; update refused")
+            tensors.append(torch.from_numpy(array).to(self.device))
+        return tensors[0], tensors[1]
+
+    def _target(self, rewards: torch.Tensor, terminations: torch.Tensor, discounts: torch.Tensor | None,
+                next_value: torch.Tensor) -> torch.Tensor:
+        """r + discount * (1 - terminated) * next_value: gamma^m per row for n-step rows, else gamma."""
+        if discounts is None:  # the one-step target exactly as before n-step returns existed
+            return rewards + (1.0 - terminations) * self.config.gamma * next_value
+        return rewards + discounts * (1.0 - terminations) * next_value
+
+    @staticmethod
+    def _critic_loss(qf_a_values: torch.Tensor, next_q_value: torch.Tensor,
+                     weights: torch.Tensor | None) -> tuple[torch.Tensor, np.ndarray | None]:
+        """The summed per-critic MSE (importance-weighted per row under prioritized replay) and, there,
+        the new priorities |TD error| (mean over the critics)."""
+        td = qf_a_values - next_q_value  # (n_critics, B)
+        if weights is None:
+            return td.pow(2).mean(dim=1).sum(), None  # qf1_loss + qf2_loss
+        priorities = td.detach().abs().mean(dim=0).cpu().numpy()
+        return (td.pow(2) * weights).mean(dim=1).sum(), priorities
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list[torch.Tensor]) -> None:
         """Backpropagate `loss` into `params` only and take one optimiser step."""
@@ -158,7 +197,9 @@ class Algorithm:
         state = {name: tensor.detach().float().cpu().numpy().copy() for name, tensor in self.actor.state_dict().items()}
         meta = {"algo": self.name, "profile": self.config.profile, "hidden": list(self.config.hidden),
                 "obs_dim": self.obs_dim, "act_dim": self.act_dim,
-                "exploration_noise": self.config.exploration_noise, "num_updates": self.num_updates}
+                "exploration_noise": self.config.exploration_noise, "num_updates": self.num_updates,
+                # actors compute n-step returns with these (an actor that never saw the config does it right)
+                "n_step": self.config.n_step, "gamma": self.config.gamma}
         return WeightsMessage(version=int(version), state=state, meta=meta)
 
     # -- checkpoints ----------------------------------------------------------------------------
@@ -228,9 +269,10 @@ class SAC(Algorithm):
         self.log_alpha = torch.tensor(math.log(cfg.initial_alpha), device=self.device, requires_grad=True)
         self.alpha_optimizer = make_optimizer([self.log_alpha], cfg.alpha_lr)
 
-    def update(self, batch: ReplaySample) -> dict[str, float]:
+    def update(self, batch: ReplaySample) -> dict[str, Any]:
         cfg = self.config
         obs, actions, rewards, next_obs, terminations = self._tensors(batch)
+        discounts, weights = self._optional(batch)
         alpha = self.log_alpha.detach().exp()
 
         # critics: soft Bellman residual (eq. 15) against the min of the twin targets
@@ -238,10 +280,10 @@ class SAC(Algorithm):
             next_state_actions, next_state_log_pi = self.actor.sample(next_obs, self.generator)
             qf_next_target = self.qf_target(next_obs, next_state_actions).float()  # (2, B): qf1_target, qf2_target
             min_qf_next_target = qf_next_target.min(dim=0).values - alpha * next_state_log_pi
-            next_q_value = rewards + (1.0 - terminations) * cfg.gamma * min_qf_next_target
+            next_q_value = self._target(rewards, terminations, discounts, min_qf_next_target)
         with self._autocast():
             qf_a_values = self.qf(obs, actions).float()  # (2, B): qf1_a_values, qf2_a_values
-        qf_loss = (qf_a_values - next_q_value).pow(2).mean(dim=1).sum()  # qf1_loss + qf2_loss
+        qf_loss, td_errors = self._critic_loss(qf_a_values, next_q_value, weights)
         critic_loss = _check_finite("SAC critic loss", qf_loss.item())
         self._step(self.qf_optimizer, qf_loss, list(self.qf.parameters()))
         self.num_updates += 1
@@ -261,9 +303,12 @@ class SAC(Algorithm):
         self._step(self.alpha_optimizer, alpha_loss, [self.log_alpha])
 
         polyak_update(self.qf_target.parameters(), self.qf.parameters(), cfg.tau)
-        return {"critic_loss": critic_loss, "actor_loss": actor_loss_value, "q_mean": qf_a_values.mean().item(),
-                "alpha": self.log_alpha.exp().item(), "alpha_loss": alpha_loss_value,
-                "entropy": -log_pi.mean().item()}
+        metrics: dict[str, Any] = {"critic_loss": critic_loss, "actor_loss": actor_loss_value,
+                                   "q_mean": qf_a_values.mean().item(), "alpha": self.log_alpha.exp().item(),
+                                   "alpha_loss": alpha_loss_value, "entropy": -log_pi.mean().item()}
+        if td_errors is not None:
+            metrics["td_errors"] = td_errors
+        return metrics
 
     def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {**super()._optimizers(), "alpha_optimizer": self.alpha_optimizer}
@@ -294,9 +339,10 @@ class TD3(Algorithm):
         super().__init__(cfg, obs_dim, act_dim)
         self.actor_target = _frozen_copy(self.actor)
 
-    def update(self, batch: ReplaySample) -> dict[str, float]:
+    def update(self, batch: ReplaySample) -> dict[str, Any]:
         cfg = self.config
         obs, actions, rewards, next_obs, terminations = self._tensors(batch)
+        discounts, weights = self._optional(batch)
 
         # critics: clipped double-Q target (eq. 12-13) with smoothed target actions
         with torch.no_grad(), self._autocast():
@@ -305,14 +351,16 @@ class TD3(Algorithm):
             next_state_actions = (self.actor_target(next_obs).float() + clipped_noise).clamp(-1.0, 1.0)
             qf_next_target = self.qf_target(next_obs, next_state_actions).float()  # (n, B): qf1_target, qf2_target
             min_qf_next_target = qf_next_target.min(dim=0).values
-            next_q_value = rewards + (1.0 - terminations) * cfg.gamma * min_qf_next_target
+            next_q_value = self._target(rewards, terminations, discounts, min_qf_next_target)
         with self._autocast():
             qf_a_values = self.qf(obs, actions).float()  # (n, B): qf1_a_values, qf2_a_values
-        qf_loss = (qf_a_values - next_q_value).pow(2).mean(dim=1).sum()  # qf1_loss + qf2_loss
+        qf_loss, td_errors = self._critic_loss(qf_a_values, next_q_value, weights)
         critic_loss = _check_finite(f"{self.name.upper()} critic loss", qf_loss.item())
         self._step(self.qf_optimizer, qf_loss, list(self.qf.parameters()))
         self.num_updates += 1
-        metrics = {"critic_loss": critic_loss, "q_mean": qf_a_values.mean().item()}
+        metrics: dict[str, Any] = {"critic_loss": critic_loss, "q_mean": qf_a_values.mean().item()}
+        if td_errors is not None:
+            metrics["td_errors"] = td_errors
 
         # delayed actor (eq. 11: maximise Q1(s, pi(s))) and target updates
         if self.num_updates % cfg.policy_delay == 0:

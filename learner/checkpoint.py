@@ -158,8 +158,9 @@ def check_compatible(checkpoint: dict[str, Any], algorithm: Any, ignore: tuple[s
         raise CheckpointError(
             f"checkpoint is for algo {checkpoint['algo']!r} but this learner runs {algorithm.name!r}"
         )
-    saved = checkpoint.get("algo_config", {})
     current = _config_dict(algorithm.config)
+    # a checkpoint from before a setting existed ran with that setting's default (e.g. n_step 1, no PER)
+    saved = {**_field_defaults(algorithm.config), **checkpoint.get("algo_config", {})}
     differing = [
         f"{key}: checkpoint {saved.get(key)!r} vs now {current.get(key)!r}"
         for key in sorted(set(saved) | set(current))
@@ -167,6 +168,12 @@ def check_compatible(checkpoint: dict[str, Any], algorithm: Any, ignore: tuple[s
     ]
     if differing:
         raise CheckpointError("checkpoint config does not match this learner's: " + "; ".join(differing))
+
+
+def _field_defaults(config: Any) -> dict[str, Any]:
+    if not dataclasses.is_dataclass(config):
+        return {}
+    return {f.name: f.default for f in dataclasses.fields(config) if f.default is not dataclasses.MISSING}
 
 
 def _normalise(value: Any) -> Any:

@@ -34,6 +34,9 @@ from zenav.common.config import ConfigError
 ALGOS = ("sac", "td3", "ddpg")
 PROFILES = ("paper", "small")
 DEVICES = ("cpu", "cuda")
+MAX_N_STEP = 100
+"""Longest n-step return accepted: gamma^100 is 0.37 at gamma 0.99, past that the target is mostly
+off-policy rewards (Ape-X uses 3)."""
 
 # Table 1, per algorithm. DDPG is TD3 with its tricks off: no target smoothing, no delay, one critic.
 _PER_ALGO: dict[str, dict[str, Any]] = {
@@ -83,8 +86,24 @@ class AlgoConfig:
     """SAC's temperature before tuning (SB3's and CleanRL's starting value)."""
     exploration_noise: float = 0.1
     """Std of the Gaussian noise TD3/DDPG actors add to their actions while exploring."""
+    n_step: int = 1
+    """Steps per return in the critic target: r_t + ... + gamma^(n-1) r_(t+n-1) + gamma^n Q'(s_(t+n)).
+
+    1 is the paper's one-step target (Table 1); Ape-X (Horgan et al. 2018) uses 3. Actors compute the
+    returns (they learn n and gamma from the weights' meta); an episode that ends inside the window
+    gives its last rows fewer steps, each with its own discount gamma^m."""
     learning_starts: int | None = None
     """Warm-up transitions collected with uniform random actions before the first update."""
+    prioritized: bool = False
+    """Proportional prioritized replay (Schaul et al. 2016, as in Ape-X) instead of uniform sampling (the paper's)."""
+    per_alpha: float = 0.6
+    """How strongly priorities skew sampling: P(i) ~ (|TD error_i| + per_eps)^alpha; 0 is uniform (Ape-X: 0.6)."""
+    per_beta: float = 0.4
+    """Importance-sampling exponent at the first update, annealed linearly to 1 (full correction); Ape-X: 0.4."""
+    per_beta_updates: int = 100_000
+    """Updates over which per_beta rises to 1 (about the length of a small-profile run)."""
+    per_eps: float = 1e-6
+    """Added to |TD error| so no row's priority is zero (Ape-X and Schaul et al. use 1e-6)."""
     bf16: bool = False
     """Run matmuls under bf16 autocast (fp32 master weights, fp32 losses); ~2-4x faster on AMX CPUs."""
     device: str = "cpu"
@@ -115,6 +134,14 @@ class AlgoConfig:
         for name in ("policy_noise", "noise_clip", "exploration_noise", "learning_starts", "threads"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 1 <= self.n_step <= MAX_N_STEP:
+            raise ConfigError(f"n_step must be 1 (one-step targets) to {MAX_N_STEP}, got {self.n_step}")
+        if not (self.per_alpha >= 0 and 0 <= self.per_beta <= 1):
+            raise ConfigError(f"need per_alpha >= 0 and 0 <= per_beta <= 1, got per_alpha={self.per_alpha}, "
+                              f"per_beta={self.per_beta}")
+        if not (self.per_beta_updates >= 1 and self.per_eps > 0):
+            raise ConfigError(f"need per_beta_updates >= 1 and per_eps > 0, got per_beta_updates={self.per_beta_updates}, "
+                              f"per_eps={self.per_eps}")
 
     @property
     def n_critics(self) -> int:
@@ -171,7 +198,7 @@ class LearnerServiceConfig:
     credit_floor: int = 1
     """Smallest credit share an actor gets while there is any allowance (no actor starves on rounding)."""
     max_abs_reward: float = 1000.0
-    """Rows with |reward| above this (or above twice the env's goal / collision reward, if larger) are dropped."""
+    """Rows with |reward| above this (or above twice the env's goal / collision reward, if larger), times n_step, are dropped."""
     range_tolerance: float = 1e-3
     """Slack on the observation bounds and the [-1, 1] action range before a row counts as out of range."""
     newcomer_rows: int = 1024

@@ -17,7 +17,8 @@ sender: `received == inserted + dropped`.
 
 What a sender can do to the learner is bounded here (docs/THREATS.md): rows outside the
 observation bounds of the run's env (`common.sim.observation_bounds`), actions outside [-1, 1]
-or rewards beyond `max_abs_reward` are dropped; a sender inserts at most what its credits allow
+or rewards beyond `max_abs_reward` (times n_step: an n-step return sums n rewards) are dropped, and so
+are n-step rows whose discount is outside (0, 1]; a sender inserts at most what its credits allow
 (the largest allowance published to it, or `newcomer_rows` before the first), so one sender
 cannot take more than its share of replay whatever it sends; at most `max_senders` are tracked,
 new ones are admitted at a bounded rate and silent ones are forgotten after `sender_timeout_s`
@@ -126,6 +127,10 @@ class Learner:
                 "the learner would never start"
             )
         self.limiter = self._new_limiter()
+        self.n_step = int(getattr(algo_cfg, "n_step", 1))
+        if self.n_step > 1 and getattr(replay, "gamma", None) is None:
+            raise ValueError(f"n_step {self.n_step} needs a replay buffer with a discount column "
+                             "(zenav.learner.replay.make_replay, or ReplayBuffer(..., gamma=...))")
 
         self.version = 0
         self._published_updates = 0
@@ -218,7 +223,8 @@ class Learner:
         bound = float(self.cfg.max_abs_reward)
         if env is not None:
             bound = max(bound, 2 * abs(env.rewards.goal_reward), 2 * abs(env.rewards.collision_reward))
-        return bound
+        # an n-step return sums up to n one-step rewards (gamma <= 1), so an honest one can be n times larger
+        return bound * self.n_step
 
     def _new_limiter(self) -> SampleToInsertRatio:
         error_buffer = max(
@@ -280,6 +286,9 @@ class Learner:
             tol = self.cfg.range_tolerance
             ok = ~(np.abs(batch.rewards) > self.max_abs_reward)
             ok &= ~(np.abs(batch.actions) > 1.0 + tol).any(axis=1)
+            if batch.discounts is not None:  # gamma^m: a discount above 1 or at/below 0 is no honest m-step row
+                discounts = np.asarray(batch.discounts)
+                ok &= (discounts > 0.0) & (discounts <= 1.0)
             if self._obs_low is not None and self._obs_high is not None:
                 for obs in (batch.obs, batch.next_obs):
                     ok &= ~((obs < self._obs_low) | (obs > self._obs_high)).any(axis=1)
@@ -346,7 +355,7 @@ class Learner:
                 self.beyond_budget += payload.size - room
                 if room == 0:
                     return
-                payload = TransitionBatch(*(np.asarray(part)[:room] for part in payload))
+                payload = payload.rows(slice(None, room))
         if isinstance(payload, TransitionBatch):
             rows = payload.size
             stats.received += rows
@@ -363,7 +372,7 @@ class Learner:
                     in_range[share:] = False
                 out = share - int(in_range[:share].sum())
                 if not in_range.all():
-                    batch = TransitionBatch(*(np.asarray(field)[in_range] for field in batch))
+                    batch = batch.rows(in_range)
                 accepted = self.replay.add(batch) if batch.size else 0
             except (ValueError, IndexError) as err:  # wrong shapes: the whole batch is dropped, never half-inserted
                 accepted, over, out = 0, 0, 0
@@ -438,6 +447,7 @@ class Learner:
             done += 1
             try:
                 metrics = self.algorithm.update(sample)
+                td_errors = metrics.pop("td_errors", None)  # prioritized replay: the rows' new priorities
             except BadBatchError as err:
                 self.bad_batches += 1
                 log.warning("skipped a bad replay sample (%d so far): %s", self.bad_batches, err)
@@ -449,6 +459,8 @@ class Learner:
                 self._diverged(DivergenceError(f"non-finite training metrics {metrics}"))
                 continue
             self._consecutive_divergences = 0
+            if td_errors is not None and sample.indices is not None:
+                self.replay.update_priorities(sample.indices, td_errors)
             self.updates += 1
             for key, value in metrics.items():
                 self._train_sums[key] = self._train_sums.get(key, 0.0) + float(value)

@@ -67,7 +67,8 @@ def test_transitions_round_trip() -> None:
     frame = decode(codec.encode_transitions(RUN, "a0", 7, 11, batch, extra={"note": "x"}, env_steps_per_s=99.0), RUN)
     assert (frame.kind, frame.run, frame.sender, frame.seq, frame.policy_version) == ("transitions", RUN, "a0", 7, 11)
     assert isinstance(frame.payload, TransitionBatch) and frame.payload.size == 32
-    for got, want in zip(frame.payload, batch):
+    assert batch.discounts is None and frame.payload.discounts is None  # a one-step frame decodes as one
+    for got, want in zip(frame.payload[:6], batch[:6]):
         np.testing.assert_array_equal(got, want)
         assert got.dtype == want.dtype
     assert frame.meta["extra"] == {"note": "x"} and frame.meta["env_steps_per_s"] == 99.0

@@ -18,7 +18,7 @@ from zenav.common.types import ACT_DIM, OBS_DIM, CreditPublisher, TransitionStre
 from zenav.deploy.runconfig import RunConfig
 from zenav.learner.algorithms import Algorithm, flush_denormals, make_algorithm
 from zenav.learner.metrics_log import MetricsLogger
-from zenav.learner.replay import ReplayBuffer
+from zenav.learner.replay import make_replay
 from zenav.learner.service import Learner
 
 
@@ -62,7 +62,7 @@ def build_learner(cfg: RunConfig, run_dir: Path, stream: TransitionStream, weigh
     logger = MetricsLogger(run_dir)  # metrics.jsonl + TensorBoard events in run_dir
     learner = Learner(
         algo_cfg, service_cfg, algorithm,
-        ReplayBuffer(algo_cfg.buffer_size, OBS_DIM, ACT_DIM, seed=cfg.seed),
+        make_replay(algo_cfg, OBS_DIM, ACT_DIM, seed=cfg.seed),  # uniform or prioritized, n-step discounts or not
         stream,  # actors' transitions and episodes in
         weights,  # policy weights out to the actors
         credits,  # flow control out to the actors
