@@ -3,6 +3,7 @@ column, the learner's checks and the algorithms' gamma^m targets."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import msgpack
@@ -363,3 +364,32 @@ def test_one_step_discounts_equal_the_old_target_exactly() -> None:
     with_column, without = (make_algorithm(algo_config("sac", "small", hidden=(8, 8))) for _ in range(2))
     for seed in range(3):
         assert with_column.update(sample(seed, discounts=np.full(6, 0.99))) == without.update(sample(seed))
+
+
+# ---------------------------------------------------------------- checkpoints
+
+
+def test_checkpoint_carries_the_discount_column_and_old_ones_load(tmp_path: Path) -> None:
+    from zenav.learner.checkpoint import CheckpointError, load_checkpoint, restore, save_checkpoint
+
+    cfg = algo_config("sac", "small", hidden=(8, 8), n_step=3, gamma=0.9, buffer_size=16, prioritized=True)
+    replay = make_replay(cfg, OBS_DIM, ACT_DIM)
+    replay.add(n_step_batch(5, discounts=[0.729, 0.729, 0.81, 0.9, 0.729]))
+    path = save_checkpoint(tmp_path / "latest.pt", algorithm=make_algorithm(cfg), counters={}, config={}, replay=replay)
+    again = make_replay(cfg, OBS_DIM, ACT_DIM)
+    restore(load_checkpoint(path), make_algorithm(cfg), again)
+    np.testing.assert_array_equal(again.discounts, replay.discounts)
+    np.testing.assert_array_equal(again.tree.tree, replay.tree.tree)
+
+    # a checkpoint written before these settings existed: its config lacks them, its replay has no discounts
+    old_cfg = algo_config("sac", "small", hidden=(8, 8), buffer_size=16)
+    old_replay = make_replay(old_cfg, OBS_DIM, ACT_DIM)
+    old_replay.add(n_step_batch(3))
+    old = load_checkpoint(save_checkpoint(tmp_path / "old.pt", algorithm=make_algorithm(old_cfg), counters={},
+                                          config={}, replay=old_replay))
+    for key in ("n_step", "prioritized", "per_alpha", "per_beta", "per_beta_updates", "per_eps"):
+        old["algo_config"].pop(key)
+        old["algorithm"]["config"].pop(key)
+    restore(old, make_algorithm(old_cfg), make_replay(old_cfg, OBS_DIM, ACT_DIM))
+    with pytest.raises(CheckpointError, match="n_step: checkpoint 1 vs now 3"):  # resuming with n_step on is a new config
+        restore(old, make_algorithm(dataclasses.replace(old_cfg, n_step=3)))
