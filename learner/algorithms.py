@@ -7,6 +7,12 @@ smoothing, no delay; `algo_config("ddpg")` sets those values and `DDPG` reuses `
 Bootstrapping uses `terminations` only: a truncated transition still bootstraps from its real
 next observation (the replay sample carries no truncation flag on purpose).
 
+Two options of AlgoConfig, off by default: n-step returns (`n_step`), where a sample carries a
+discount per row (gamma^m of an m-step row) that replaces gamma in the target; and prioritized
+replay (`prioritized`), where it carries importance weights that weight each row's squared TD
+error in the critic loss, and `update` returns the rows' new |TD error| as "td_errors". A sample
+without those fields takes exactly the one-step, unweighted path of before.
+
 Speed levers (measured by `learner/bench_learner.py`): the twin critics are one fused batched
 network (`common.networks.FusedCritic`); Adam is the fused kernel; each network runs once per
 input per step; actor losses backpropagate into the actor's parameters only (`backward(inputs=)`)

@@ -15,6 +15,9 @@ Profiles:
 - ``small``: for quick local runs and tests: hidden (256, 256), batch 128, buffer 100_000,
   learning_starts 1_000. Learning rates, gamma, tau and TD3/SAC settings stay as in Table 1.
 
+Two "levers" for faster learning, off by default (the paper uses neither): `n_step` returns and
+`prioritized` replay, with Ape-X's values (n = 3, alpha 0.6, beta 0.4) as the ones to try.
+
 `AlgoConfig.bf16` is off (fp32, what the paper ran); a run (zenav.deploy.runconfig.RunConfig)
 turns it on by default where the hardware does bf16 matmuls natively (AMX / AVX512-BF16 CPUs,
 CUDA), unless its [algo] table or `--bf16` says otherwise. On, it runs the hidden-layer
