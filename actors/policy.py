@@ -12,8 +12,8 @@ Every message is checked against the actor's own `PolicyLimits` before anything 
 (`check`): the algorithm, obs/act dims equal to the actor's env, at most `max_layers` hidden
 layers of at most `max_width` units, at most `max_params` parameters in all, and every tensor
 of `msg.state` with exactly the name, shape and dtype that meta implies, and the n-step settings
-(`return_settings`) in range. A refused message
-raises ValueError and leaves the loaded network as it was (docs/THREATS.md).
+(`return_settings`) in range. A refused message raises ValueError and leaves the loaded network
+as it was (docs/THREATS.md).
 
 All exploration noise comes from the numpy Generator passed in, so an actor's randomness is one
 seeded stream. Inference runs on CPU under torch.inference_mode(); this module never calls

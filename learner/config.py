@@ -139,6 +139,8 @@ class AlgoConfig:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 1 <= self.n_step <= MAX_N_STEP:
             raise ConfigError(f"n_step must be 1 (one-step targets) to {MAX_N_STEP}, got {self.n_step}")
+        if self.n_step > 1 and self.gamma == 0:  # every row's discount gamma^m would be 0, which the learner refuses
+            raise ConfigError("n_step > 1 needs gamma > 0")
         if not (self.per_alpha >= 0 and 0 <= self.per_beta <= 1):
             raise ConfigError(f"need per_alpha >= 0 and 0 <= per_beta <= 1, got per_alpha={self.per_alpha}, "
                               f"per_beta={self.per_beta}")

@@ -309,7 +309,7 @@ def test_weights_meta_tells_actors_n_and_gamma() -> None:
     assert (meta["n_step"], meta["gamma"]) == (3, 0.95)
 
 
-@pytest.mark.parametrize("bad", [{"n_step": 0}, {"n_step": 101}])
+@pytest.mark.parametrize("bad", [{"n_step": 0}, {"n_step": 101}, {"n_step": 3, "gamma": 0.0}])
 def test_n_step_config_validation(bad) -> None:
     with pytest.raises(ConfigError, match="n_step"):
         algo_config("sac", "small", **bad)
