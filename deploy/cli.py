@@ -127,8 +127,12 @@ def build_parser() -> argparse.ArgumentParser:
                         "a warning names every difference from training")
 
     p = sub.add_parser("report", help="tables, statistics and figures from eval (and run) directories")
-    p.add_argument("dirs", nargs="+", metavar="RUN_OR_EVAL_DIR")
+    p.add_argument("dirs", nargs="*", metavar="RUN_OR_EVAL_DIR")
     p.add_argument("--out", required=True)
+    p.add_argument("--from-data", dest="from_data", metavar="DATA_DIR",
+                   help="rebuild the across-seeds report (seeds.md, its tables and figures) from an experiment's compact "
+                        "data folder alone (<algo>-<reward>-s<seed>/summary.json, metrics.jsonl.gz, eval-<map>.csv.gz)")
+    p.add_argument("--reps", type=positive_int, default=None, help="--from-data: bootstrap resamples (default 2000)")
 
     p = sub.add_parser("experiment", help="the paper's grid: 3 algorithms x 3 rewards, train, evaluate, report")
     p.add_argument("--out", required=True, help="experiment directory (resumable)")
@@ -136,7 +140,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=positive_int, help="training env steps per config")
     p.add_argument("--algos", type=choice_list(("sac", "td3", "ddpg"), "algo"), default=("sac", "td3", "ddpg"))
     p.add_argument("--rewards", type=choice_list(("sparse", "slam", "dense"), "reward"), default=("sparse", "slam", "dense"))
-    p.add_argument("--seeds", type=int_list, default=(0,), help="comma-separated seeds (the report aggregates across them)")
+    p.add_argument("--seeds", type=int_list, default=None,
+                   help="comma-separated seeds for every config no --seeds-for names (default: the seed plan's default, else 0)")
+    p.add_argument("--seeds-for", dest="seeds_for", action="append", default=[], metavar="PATTERN=SEEDS",
+                   help="seeds of the configs matching an fnmatch pattern on algo-reward, e.g. 'sac-*=0-4' or "
+                        "'*-dense=0,1,2,3,4' (repeatable; the first match wins, before the seed plan's patterns)")
+    p.add_argument("--seed-plan", dest="seed_plan", metavar="FILE.toml",
+                   help="a [seeds] table: default = [0, 1, 2] and \"<pattern>\" = [...] per config (see docs/results/seeds.toml)")
+    p.add_argument("--data", metavar="DIR", help="compact results folder written as each config finishes (default OUT/data)")
     p.add_argument("--profile", default="paper", choices=["paper", "small"])
     p.add_argument("--episodes", type=positive_int, default=64)
     p.add_argument("--config", metavar="FILE.toml", help="settings shared by every config")
@@ -335,6 +346,20 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     from zenav.deploy.experiment.report import ReportError
 
+    if args.from_data:
+        from zenav.deploy.experiment.grid import write_data_report
+        from zenav.deploy.experiment.seed_data import DataError
+
+        if args.dirs:
+            raise ConfigError("give either --from-data DATA_DIR or RUN_OR_EVAL_DIR..., not both")
+        try:
+            write_data_report(Path(args.from_data), Path(args.out), reps=args.reps)
+        except DataError as err:
+            raise ConfigError(str(err)) from None
+        print(f"report: {Path(args.out) / 'seeds.md'}")
+        return 0
+    if not args.dirs:
+        raise ConfigError("give RUN_OR_EVAL_DIR... or --from-data DATA_DIR")
     try:
         eval_dirs, train_dirs = find_dirs([Path(d) for d in args.dirs])
         if not eval_dirs:
@@ -347,10 +372,19 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    from zenav.deploy.experiment.grid import ExperimentSpec, run_experiment
+    from zenav.deploy.experiment.grid import ExperimentError, ExperimentSpec, load_seed_plan, parse_seeds, run_experiment
 
+    plan_default, plan_pairs = load_seed_plan(args.seed_plan) if args.seed_plan else (None, ())
+    pairs = []
+    for item in args.seeds_for:
+        pattern, eq, seeds = item.partition("=")
+        if not eq or not pattern.strip():
+            raise ExperimentError(f"--seeds-for expects PATTERN=SEEDS such as 'sac-*=0-4', got {item!r}")
+        pairs.append((pattern.strip(), parse_seeds(seeds, f"--seeds-for {item}")))
+    seeds = tuple(args.seeds) if args.seeds is not None else (plan_default or (0,))
     spec = ExperimentSpec(
-        out=Path(args.out), algos=tuple(args.algos), rewards=tuple(args.rewards), seeds=tuple(args.seeds),
+        out=Path(args.out), algos=tuple(args.algos), rewards=tuple(args.rewards), seeds=seeds,
+        seeds_for=tuple(pairs) + tuple(plan_pairs), data=Path(args.data) if args.data else None,
         profile=args.profile, minutes=args.minutes, steps=args.steps, episodes=args.episodes, config=args.config, transport=args.transport, actors=args.actors,
     )
     report = run_experiment(spec)

@@ -76,6 +76,17 @@ def test_every_config_is_trained_and_evaluated_on_both_maps(experiment) -> None:
     assert "| cluttered | DDPG-Sparse | 2 |" in text  # ... and aggregated over the two seeds here
     rows = json.loads((out / "report" / "seed_aggregate.json").read_text())
     assert len(rows) == len(EVAL_MAPS) * len(ALGOS) * len(REWARDS) and all(r["pooled_episodes"] == 8 for r in rows)
+    # the compact data, config by config, and the seed_stats section built from it
+    assert "rooms" in EVAL_MAPS and (out / "data" / "maps.json").is_file()
+    for name in NAMES:
+        files = {p.name for p in (out / "data" / name).iterdir()}
+        assert files == {"summary.json", "metrics.jsonl.gz", *(f"eval-{m}.csv.gz" for m in EVAL_MAPS)}, name
+    assert "## Across training seeds (seed_stats)" in text and "P(dense > slam)" in text
+    assert (out / "report" / "seeds.md").is_file() and (out / "report" / "figures" / "profile_rooms.png").is_file()
+    success = json.loads((out / "report" / "seed_success.json").read_text())
+    row = next(r for r in success if r["config"] == "SAC-Dense" and r["map"] == "sparse")
+    per_seed = [configs[f"sac-dense-s{s}"]["evals"]["sparse"]["success_rate"] for s in SEEDS]
+    assert row["seeds"] == 2 and row["mean"] == pytest.approx(sum(per_seed) / 2)
 
 
 def test_a_second_run_does_no_work(experiment, toml) -> None:
@@ -106,9 +117,8 @@ def test_a_partial_experiment_is_completed_by_a_rerun(experiment, toml, tmp_path
     assert configs["ddpg-dense-s1"]["attempts"] == 2 and configs["ddpg-sparse-s0"]["attempts"] == 1
     after = mtimes(out)
     changed = {path for path in files if after.get(path) != files[path]}
-    assert changed == {"runs/ddpg-dense-s1/latest.pt", "eval/sparse/ddpg-dense-s1/episodes.json",
-                       "eval/cluttered/ddpg-dense-s1/episodes.json", "eval/cluttered/sac-dense-s1/episodes.json",
-                       "report/report.md"}  # fmt: skip
+    assert changed == {"runs/ddpg-dense-s1/latest.pt", *(f"eval/{m}/ddpg-dense-s1/episodes.json" for m in EVAL_MAPS),
+                       "eval/cluttered/sac-dense-s1/episodes.json", "report/report.md"}  # fmt: skip
 
 
 @pytest.mark.parametrize("changes, message", [

@@ -7,7 +7,11 @@ unseen maps (§5.1), and one report covers them all. The layout under `out/`:
     experiment.json                       the manifest: settings and each config's state (resumable)
     runs/<algo>-<reward>-s<seed>/         training run dirs (latest.pt, metrics.jsonl, final_status.json)
     eval/<map>/<algo>-<reward>-s<seed>/   evaluation dirs (episodes.json, summary.json, meta.json)
-    report/report.md                      experiment/report.py: write_report + a section across training seeds
+    report/report.md                      experiment/report.py: write_report + the sections across training seeds
+    report/seeds.md                       experiment/seed_report.py alone (seed_*.csv/.json, figures/profile_*.png)
+    data/<algo>-<reward>-s<seed>/         compact, committable data (experiment/seed_data.py), per config as it
+                                          finishes: summary.json, metrics.jsonl.gz, eval-<map>.csv.gz (--data DIR
+                                          puts it elsewhere); `zenav report --from-data DIR` rebuilds seeds.md
 
 Decisions: the experiment sets map = train, eval_map = validation, algo, reward, seed, profile, the
 budget and save_replay = true (checkpoints carry the replay buffer, so resuming or raising the
@@ -26,20 +30,26 @@ config from its latest.pt to the new budget, one learning curve across both atte
 evaluations; a lower budget or any other change is refused (the checkpoints are past it or differ).
 
 Seeds: `write_report` has one row per evaluation directory and, when several share a config,
-labels them `SAC-Dense [sac-dense-s0]`, so its tables and tests are per seed; the section added
-at the end of report.md (and seed_aggregate.csv/.json) aggregates across the seeds.
+labels them `SAC-Dense [sac-dense-s0]`, so its tables and tests are per seed; the sections added
+at the end of report.md aggregate across the seeds: seed_aggregate (mean/std and pooled Wilson), then
+experiment/seed_report.py over the compact data (IQM and mean with stratified-bootstrap intervals,
+probability of improvement, performance profiles, steps to 90 % and churn on the validation map,
+McNemar and jerk tests per seed with Holm's correction). Seeds per config: `seeds`, or per pattern
+`seeds_for` (`--seeds-for 'sac-*=0-4'`, or a seed plan TOML, `load_seed_plan`).
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import fnmatch
 import datetime as _dt
 import hashlib
 import json
 import shutil
 import statistics
 import time
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -53,8 +63,8 @@ TRAIN_MAP = "train"
 LEARNING_CURVE_MAP = "validation"
 """The greedy learning curve during training is drawn on the validation map: no decision during training
 looks at a test map (the committed 80k/160k results predate it and used sparse)."""
-EVAL_MAPS = ("sparse", "cluttered")
-"""The unseen test maps (§5.1, Figure 7)."""
+EVAL_MAPS = ("sparse", "cluttered", "rooms")
+"""The unseen test maps (§5.1, Figure 7, and the harder `rooms`), each evaluated once per final checkpoint."""
 EVAL_SEED = 0
 """Seed of every evaluation (lidar noise): the same for all configs, so their episodes pair up."""
 TRANSPORTS = ("zenoh", "inproc")
@@ -88,7 +98,12 @@ class ExperimentSpec:
     rewards: tuple[str, ...] = REWARD_NAMES
     """Reward functions, a subset of sparse, slam, dense."""
     seeds: tuple[int, ...] = (0,)
-    """Training seeds; each (algo, reward) trains once per seed."""
+    """Training seeds; each (algo, reward) trains once per seed (unless seeds_for names other seeds for it)."""
+    seeds_for: tuple[tuple[str, tuple[int, ...]], ...] = ()
+    """Per-config seeds: (pattern, seeds) pairs, the first pattern (fnmatch on "algo-reward", e.g. "sac-*",
+    "*-dense") that matches a config gives its seeds; a config no pattern matches trains `seeds`."""
+    data: Path | None = None
+    """Compact results folder (experiment/seed_data.py), written config by config; None: out/data."""
     profile: str = "paper"
     """Network/batch profile: paper (Table 1: the experiment's default) or small."""
     minutes: float | None = None
@@ -112,10 +127,14 @@ class ExperimentSpec:
             unknown = [n for n in names if n not in known]
             if unknown:
                 raise ExperimentError(f"unknown {kind}(s) {', '.join(map(repr, unknown))}; choose from {', '.join(known)}")
-        if not self.seeds:
-            raise ExperimentError("no seeds given")
-        if any(isinstance(s, bool) or not isinstance(s, int) for s in self.seeds):
-            raise ExperimentError(f"seeds must be integers, got {list(self.seeds)}")
+        for pattern, seeds in (("", self.seeds), *self.seeds_for):
+            where = f" for {pattern!r}" if pattern else ""
+            if not seeds:
+                raise ExperimentError(f"no seeds given{where}")
+            if any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
+                raise ExperimentError(f"seeds must be integers >= 0, got {list(seeds)}{where}")
+            if pattern and not any(fnmatch.fnmatchcase(f"{a}-{r}", pattern) for a in ALGOS for r in REWARD_NAMES):
+                raise ExperimentError(f"seed pattern {pattern!r} matches no config (algo-reward, e.g. sac-dense, sac-*, *-dense)")
         if self.profile not in PROFILES:
             raise ExperimentError(f"unknown profile {self.profile!r}; choose from {', '.join(PROFILES)}")
         if self.transport not in TRANSPORTS:
@@ -139,10 +158,21 @@ class ExperimentSpec:
         if self.config is not None and not Path(self.config).is_file():
             raise ExperimentError(f"{self.config}: no such config file")
 
+    def seeds_of(self, algo: str, reward: str) -> tuple[int, ...]:
+        """The training seeds of one config: the first matching seeds_for pattern's, else `seeds`."""
+        for pattern, seeds in self.seeds_for:
+            if fnmatch.fnmatchcase(f"{algo}-{reward}", pattern):
+                return tuple(seeds)
+        return tuple(self.seeds)
+
     def grid(self) -> list[ConfigKey]:
         """Every (algo, reward, seed), duplicates dropped, in the given order."""
         return [ConfigKey(a, r, s) for a in dict.fromkeys(self.algos) for r in dict.fromkeys(self.rewards)
-                for s in dict.fromkeys(self.seeds)]  # fmt: skip
+                for s in dict.fromkeys(self.seeds_of(a, r))]  # fmt: skip
+
+    @property
+    def data_dir(self) -> Path:
+        return Path(self.out) / "data" if self.data is None else Path(self.data)
 
     def settings(self) -> dict[str, Any]:
         """What every config of one experiment dir must share (a rerun with other values is refused)."""
@@ -162,6 +192,50 @@ class ConfigKey(NamedTuple):
     def name(self) -> str:
         """The run and eval directory name, sac-dense-s0."""
         return f"{self.algo}-{self.reward}-s{self.seed}"
+
+
+def load_seed_plan(path: str | Path) -> tuple[tuple[int, ...] | None, tuple[tuple[str, tuple[int, ...]], ...]]:
+    """A seed plan TOML: (its default seeds or None, its (pattern, seeds) pairs in file order).
+
+        [seeds]
+        default = [0, 1, 2]            # every config no pattern below matches
+        "sac-*" = [0, 1, 2, 3, 4]      # fnmatch patterns on "algo-reward"; the first match wins
+        "*-dense" = [0, 1, 2, 3, 4]
+
+    A value is a list of integers or a "first-last" range string ("0-4").
+    """
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            table = tomllib.load(fh).get("seeds")
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise ExperimentError(f"{path}: not a readable seed plan ({err})") from None
+    if not isinstance(table, dict) or not table:
+        raise ExperimentError(f"{path}: needs a [seeds] table (default = [...], \"<algo>-<reward>\" = [...])")
+    default, pairs = None, []
+    for key, value in table.items():
+        seeds = parse_seeds(value, f"{path}: seeds[{key!r}]")
+        if key == "default":
+            default = seeds
+        else:
+            pairs.append((str(key), seeds))
+    return default, tuple(pairs)
+
+
+def parse_seeds(value: Any, where: str = "seeds") -> tuple[int, ...]:
+    """[0, 1, 2], "0,1,2" or "0-4" (both ends included) as a tuple of seeds."""
+    if isinstance(value, str):
+        parts: list[Any] = []
+        for part in value.split(","):
+            first, dash, last = part.strip().partition("-")
+            try:
+                parts += list(range(int(first), int(last) + 1)) if dash else [int(first)]
+            except ValueError:
+                raise ExperimentError(f"{where}: expected seeds such as 0,1,2 or 0-4, got {value!r}") from None
+        value = parts
+    if not isinstance(value, list) or not value or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in value):
+        raise ExperimentError(f"{where}: expected a non-empty list of seeds >= 0, got {value!r}")
+    return tuple(dict.fromkeys(value))
 
 
 # ------------------------------------------------------------------------------------- manifest
@@ -368,6 +442,30 @@ def evaluate_config(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) ->
         manifest.save()
 
 
+def write_config_data(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) -> list[str]:
+    """The config's compact data (experiment/seed_data.py) under spec.data_dir; returns the files that changed.
+
+    Written after each config's evaluation (and for configs found done), so a stopped grid loses at most
+    the config in flight; only changed files are rewritten.
+    """
+    from zenav.deploy.experiment.report_inputs import load_eval_dir
+    from zenav.deploy.experiment.seed_data import write_run_data
+
+    out = Path(spec.out)
+    entry = manifest.entry(key)
+    episodes = {m: load_eval_dir(out / entry["evals"][m]["dir"]).episodes for m in EVAL_MAPS if m in entry["evals"]}
+    summary = {
+        "name": key.name, "algo": key.algo, "reward": key.reward, "seed": key.seed, "profile": spec.profile,
+        "budget": {"steps": spec.steps, "minutes": spec.minutes}, "train_map": TRAIN_MAP,
+        "learning_curve_map": LEARNING_CURVE_MAP, "eval_seed": EVAL_SEED, "eval_maps": list(EVAL_MAPS),
+        "config_sha256": manifest.data["settings"].get("config_sha256"),
+        **{k: entry.get(k) for k in ("env_steps", "updates", "policy_version", "stop_reason", "trained_s", "attempts",
+                                     "budget_raised_from")},
+        "evals": {m: {k: v for k, v in e.items() if k not in ("dir", "written", "wall_s")} for m, e in entry["evals"].items()},
+    }  # fmt: skip
+    return write_run_data(spec.data_dir, key.name, summary, episodes, out / entry["run_dir"] / "metrics.jsonl")
+
+
 # ---------------------------------------------------------------------------------------- report
 
 
@@ -401,6 +499,16 @@ def _pct(value: float | None) -> str:
     return "–" if value is None else f"{100 * value:.1f}%"
 
 
+def _seeds_text(spec: ExperimentSpec) -> str:
+    by_seeds: dict[tuple[int, ...], list[str]] = {}
+    for a in dict.fromkeys(spec.algos):
+        for r in dict.fromkeys(spec.rewards):
+            by_seeds.setdefault(spec.seeds_of(a, r), []).append(f"{a}-{r}")
+    if len(by_seeds) == 1:
+        return ", ".join(map(str, next(iter(by_seeds))))
+    return "; ".join(f"{', '.join(map(str, seeds))} for {', '.join(names)}" for seeds, names in by_seeds.items())
+
+
 def _seed_section(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]:
     from zenav.deploy.experiment.report_inputs import config_label
 
@@ -408,7 +516,7 @@ def _seed_section(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]
     md = ["## Experiment: success rate across training seeds", "",
           f"Profile `{spec.profile}`, budget {budget} per config on `{TRAIN_MAP}`, transport `{spec.transport}`, "
           f"{spec.episodes} evaluation episodes per map (eval seed {EVAL_SEED}), training seeds "
-          f"{', '.join(map(str, dict.fromkeys(spec.seeds)))}. The sections above show each seed's checkpoint as its own "
+          f"{_seeds_text(spec)}. The sections above show each seed's checkpoint as its own "
           "config (`[<algo>-<reward>-s<seed>]` when a config has several seeds); here the seeds are aggregated: mean "
           "and sample std of the per-seed success rates, their range, and all seeds' episodes pooled with a 95 % Wilson "
           "interval (the pooled interval ignores the between-seed variance, so it is optimistic).", ""]  # fmt: skip
@@ -441,7 +549,27 @@ def write_experiment_report(spec: ExperimentSpec, manifest: Manifest, keys: list
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["map"])
         writer.writeheader()
         writer.writerows(rows)
+    lines = write_data_report(spec.data_dir, report_dir, heading="##",
+                              runs={k.name for k in keys if manifest.entry(k)["evals"]})  # fmt: skip
+    with report.open("a") as fh:
+        fh.write("\n" + "\n".join(lines) + "\n")
     return report
+
+
+def write_data_report(data_dir: Path, out: Path, heading: str = "#", runs: set[str] | None = None,
+                      reps: int | None = None) -> list[str]:
+    """The across-seeds report (experiment/seed_report.py) from a compact data folder alone: out/seeds.md etc.
+
+    `runs`: only these run folders (default: all); the test maps are EVAL_MAPS' order, then any other.
+    """
+    from zenav.deploy.experiment import seed_stats
+    from zenav.deploy.experiment.seed_data import load_data, load_maps
+    from zenav.deploy.experiment.seed_report import write_seed_report
+
+    data = [r for r in load_data(data_dir) if runs is None or r.name in runs]
+    seen = list(dict.fromkeys(m for r in data for m in r.evals))
+    maps = [m for m in EVAL_MAPS if m in seen] + [m for m in seen if m not in EVAL_MAPS]
+    return write_seed_report(data, out, maps, load_maps(data_dir), reps=reps or seed_stats.DEFAULT_REPS, heading=heading)
 
 
 def _report_inputs(manifest: Manifest, keys: list[ConfigKey]) -> list[Any]:
@@ -476,7 +604,7 @@ def _summary_table(spec: ExperimentSpec, manifest: Manifest, keys: list[ConfigKe
         table.add_row(config_label(k.algo, k.reward), str(k.seed), state, f"{e.get('env_steps') or 0:,}",
                       f"{e.get('trained_s', 0):.0f}",
                       *[_pct(e["evals"][m]["success_rate"]) if m in e["evals"] else "–" for m in EVAL_MAPS])  # fmt: skip
-    if len(dict.fromkeys(spec.seeds)) > 1:
+    if any(len(spec.seeds_of(k.algo, k.reward)) > 1 for k in keys):
         by_config = {(r["algo"], r["reward"], r["map"]): r for r in rows}
         table.add_section()
         for algo, reward in dict.fromkeys((k.algo, k.reward) for k in keys):
@@ -489,6 +617,12 @@ def _summary_table(spec: ExperimentSpec, manifest: Manifest, keys: list[ConfigKe
     Console().print(table)
 
 
+def _save_data(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest, tag: str) -> None:
+    changed = write_config_data(spec, key, manifest)
+    if changed:
+        _say(f"{tag}: compact data written to {spec.data_dir / key.name} ({', '.join(changed)})")
+
+
 def run_experiment(spec: ExperimentSpec) -> Path:
     """Train, evaluate and report every config of the grid (resumably); returns report.md's path."""
     spec = dataclasses.replace(spec, out=Path(spec.out))
@@ -497,12 +631,16 @@ def run_experiment(spec: ExperimentSpec) -> Path:
     spec.out.mkdir(parents=True, exist_ok=True)
     manifest = Manifest(spec.out, spec.settings())
     run_config(spec, keys[0], spec.out / "runs" / keys[0].name, spec.minutes)  # the shared TOML's errors, before any work
+    from zenav.deploy.experiment.seed_data import write_maps
+
+    write_maps(spec.data_dir, list(EVAL_MAPS))  # the test maps' difficulty, for the report (once)
     started = time.monotonic()
     for index, key in enumerate(keys, 1):
         entry = manifest.entry(key)
         tag = f"[{index}/{len(keys)}] {key.name}"
         todo_train = not (entry["state"] == "trained" and (spec.out / entry["run_dir"] / "latest.pt").is_file())
         if not todo_train and all(_eval_is_current(spec.out, entry, m, spec.episodes) for m in EVAL_MAPS):
+            _save_data(spec, key, manifest, tag)  # a data folder lost or from before this code: (re)written
             _say(f"{tag}: done already ({_rates_text(entry)})")
             continue
         t0 = time.monotonic()
@@ -525,6 +663,7 @@ def run_experiment(spec: ExperimentSpec) -> Path:
         if entry.get("error"):
             entry["error"] = None
             manifest.save()
+        _save_data(spec, key, manifest, tag)
         _say(f"{tag}: finished in {time.monotonic() - t0:.0f} s (eval {time.monotonic() - t_eval:.0f} s), "
              f"{entry.get('env_steps') or 0:,} env steps; success {_rates_text(entry)}")  # fmt: skip
     inputs = _report_inputs(manifest, keys)
@@ -545,4 +684,5 @@ def run_experiment(spec: ExperimentSpec) -> Path:
     return report
 
 
-__all__ = ["ExperimentSpec", "ExperimentError", "ConfigKey", "run_experiment", "EVAL_MAPS", "TRAIN_MAP", "MANIFEST"]
+__all__ = ["ExperimentSpec", "ExperimentError", "ConfigKey", "run_experiment", "write_data_report", "load_seed_plan",
+           "parse_seeds", "EVAL_MAPS", "TRAIN_MAP", "MANIFEST"]

@@ -1,0 +1,157 @@
+"""The seeded experiment's chain on synthetic runs: experiment dirs -> compact data -> `zenav report --from-data`."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from test_report import outcomes_to_episodes
+
+from zenav.deploy.cli import main
+from zenav.deploy.experiment import seed_stats as ss
+from zenav.deploy.experiment.grid import (ConfigKey, ExperimentError, ExperimentSpec, Manifest, load_seed_plan,
+                                          write_config_data)  # fmt: skip
+from zenav.deploy.experiment.seed_data import load_data, write_maps
+
+ROOT = Path(__file__).resolve().parents[1]
+MAPS = ("sparse", "rooms")
+OUTCOMES = {  # 8 goals per map: dense has 4 seeds, slam 3
+    ("dense", 0): {"sparse": "ssssssss", "rooms": "sssscccc"},
+    ("dense", 1): {"sparse": "ssssssct", "rooms": "sssscccc"},
+    ("dense", 2): {"sparse": "ssssccct", "rooms": "sssscccc"},
+    ("dense", 3): {"sparse": "sssssssc", "rooms": "sssscccc"},
+    ("slam", 0): {"sparse": "sscccccc", "rooms": "sccccccc"},
+    ("slam", 1): {"sparse": "ssssctct", "rooms": "sccccccc"},
+    ("slam", 2): {"sparse": "ssssssct", "rooms": "sccccccc"},
+}
+DENSE_CURVE = [0.1, 0.5, 0.92, 0.88, 0.95, 1.0]  # eval/success_rate at 1000, 2000, ... env steps
+
+
+def _spec(out: Path) -> ExperimentSpec:
+    return ExperimentSpec(out=out, algos=("sac",), rewards=("dense", "slam"), seeds=(0, 1, 2),
+                          seeds_for=(("sac-dense", (0, 1, 2, 3)),), profile="small", steps=6000, episodes=8)  # fmt: skip
+
+
+def _fake_experiment(out: Path) -> tuple[ExperimentSpec, Manifest, list[ConfigKey]]:
+    """An experiment dir as run_experiment leaves it, without training: manifest, eval dirs, metrics.jsonl."""
+    spec = _spec(out)
+    keys = spec.grid()
+    manifest = Manifest(out, spec.settings())
+    for key in keys:
+        entry = manifest.entry(key)
+        entry.update(state="trained", env_steps=6000, updates=3000, policy_version=3000, stop_reason="budget")
+        run_dir = out / entry["run_dir"]
+        run_dir.mkdir(parents=True)
+        curve = DENSE_CURVE if key.reward == "dense" else [0.1, 0.2, 0.3, 0.4, 0.5, 0.6]
+        (run_dir / "metrics.jsonl").write_text("".join(
+            json.dumps({"step": 1000 * (i + 1), "eval/success_rate": v, "episode/return": 1.0}) + "\n"
+            for i, v in enumerate(curve)) + json.dumps({"step": 7000, "episode/return": 2.0}) + "\n")  # fmt: skip
+        for m in MAPS:
+            rel = f"eval/{m}/{key.name}"
+            wobble = 0.1 if key.reward == "dense" else 0.3
+            episodes = outcomes_to_episodes(OUTCOMES[(key.reward, key.seed)][m], 20, wobble=wobble)
+            (out / rel).mkdir(parents=True)
+            (out / rel / "meta.json").write_text(json.dumps({"algo": key.algo, "reward": key.reward, "map": m, "episodes": 8}))
+            (out / rel / "episodes.json").write_text(json.dumps(episodes))
+            entry["evals"][m] = {"dir": rel, "episodes": 8, "policy_version": 3000,
+                                 "success_rate": ss.success_rate(episodes), "written": 1.0}  # fmt: skip
+    manifest.save()
+    return spec, manifest, keys
+
+
+def test_grid_takes_per_config_seeds_and_the_committed_plan():
+    spec = _spec(Path("x"))
+    assert [k.name for k in spec.grid()] == [f"sac-dense-s{s}" for s in range(4)] + [f"sac-slam-s{s}" for s in range(3)]
+    default, pairs = load_seed_plan(ROOT / "docs" / "results" / "seeds.toml")
+    full = ExperimentSpec(out=Path("x"), seeds=default, seeds_for=pairs, steps=1)
+    counts = {f"{a}-{r}": len(full.seeds_of(a, r)) for a in ("sac", "td3", "ddpg") for r in ("sparse", "slam", "dense")}
+    assert counts == {"sac-sparse": 5, "sac-slam": 5, "sac-dense": 5, "td3-sparse": 3, "td3-slam": 3, "td3-dense": 5,
+                      "ddpg-sparse": 3, "ddpg-slam": 3, "ddpg-dense": 5}  # fmt: skip
+    assert len(full.grid()) == 37
+    with pytest.raises(ExperimentError, match="matches no config"):
+        ExperimentSpec(out=Path("x"), seeds_for=(("ppo-*", (0,)),), steps=1).validate()
+
+
+def test_cli_seed_flags(tmp_path, capsys):
+    assert main(["experiment", "--out", str(tmp_path / "x"), "--steps", "10", "--seeds-for", "sac-dense"]) == 2
+    assert "PATTERN=SEEDS" in capsys.readouterr().err
+    assert main(["experiment", "--out", str(tmp_path / "x"), "--steps", "10", "--seeds-for", "ppo-*=0-4"]) == 2
+    assert "matches no config" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+
+
+def test_compact_data_then_report_from_data_alone(tmp_path):
+    out = tmp_path / "exp"
+    spec, manifest, keys = _fake_experiment(out)
+    data = tmp_path / "results" / "data"
+    spec = ExperimentSpec(**{**spec.__dict__, "data": data})
+    write_maps(data, list(MAPS))
+    for key in keys:
+        assert sorted(write_config_data(spec, key, manifest)) == ["eval-rooms.csv.gz", "eval-sparse.csv.gz",
+                                                                  "metrics.jsonl.gz", "summary.json"]  # fmt: skip
+        assert write_config_data(spec, key, manifest) == []  # unchanged: nothing rewritten
+    folder = data / "sac-dense-s0"
+    assert sorted(p.name for p in folder.iterdir()) == ["eval-rooms.csv.gz", "eval-sparse.csv.gz", "metrics.jsonl.gz",
+                                                        "summary.json"]  # fmt: skip
+    assert gzip.decompress((folder / "metrics.jsonl.gz").read_bytes()) == (out / "runs/sac-dense-s0/metrics.jsonl").read_bytes()
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["budget"] == {"steps": 6000, "minutes": None} and summary["evals"]["sparse"]["episodes"] == 8
+
+    # a fresh clone: only the data folder is left
+    shutil.rmtree(out)
+    report_dir = tmp_path / "results" / "report"
+    assert main(["report", "--from-data", str(data), "--out", str(report_dir), "--reps", "300"]) == 0
+    text = (report_dir / "seeds.md").read_text()
+
+    success = json.loads((report_dir / "seed_success.json").read_text())
+    row = next(r for r in success if r["config"] == "SAC-Dense" and r["map"] == "sparse")
+    # per-seed 1, 0.75, 0.5, 0.875: IQM trims one seed at each end -> (0.75 + 0.875) / 2; mean 0.78125
+    assert row["seeds"] == 4 and row["iqm"] == pytest.approx(0.8125) and row["mean"] == pytest.approx(0.78125)
+    assert row["iqm_lo"] <= row["iqm"] <= row["iqm_hi"]
+    assert "| SAC-Dense | sparse | 4 | 78.12% [" in text and "81.25% [" in text
+    both = next(r for r in success if r["config"] == "SAC-Slam".replace("Slam", "SLAM") and r["map"] == "all test maps")
+    assert both["mean"] == pytest.approx((0.25 + 0.5 + 0.75 + 3 * 0.125) / 6)
+
+    poi = json.loads((report_dir / "seed_improvement.json").read_text())
+    rooms = next(r for r in poi if (r["a"], r["b"], r["map"]) == ("dense", "slam", "rooms"))
+    assert rooms["p"] == 1.0 and rooms["lo"] == 1.0  # every dense seed beats every slam seed on rooms
+    assert "P(dense > slam)" in text
+
+    learning = json.loads((report_dir / "seed_learning.json").read_text())
+    dense0 = next(r for r in learning if r["config"] == "SAC-Dense" and r["seed"] == 0)
+    assert dense0["steps_to_threshold"] == 3000 and dense0["final"] == 1.0
+    assert dense0["churn_range"] == pytest.approx(0.5) and dense0["evaluations"] == 6
+    assert all(r["steps_to_threshold"] is None for r in learning if r["config"] == "SAC-SLAM")
+    assert "| SAC-Dense | 0 | 6 | 3,000 | 100.00% (6,000) | 50.00%-100.00% |" in text
+
+    mcnemar = json.loads((report_dir / "seed_mcnemar.json").read_text())
+    assert len(mcnemar) == 6 and all(r["family_size"] == 6 for r in mcnemar)
+    first = next(r for r in mcnemar if (r["map"], r["seed"]) == ("sparse", 0))
+    # dense reached all 8, slam goals 0-1: b = 6, c = 0, p = 2 / 2^6; Holm over the 6 tests:
+    # p's 1/32, 0.5, 0.5 (sparse) and 0.25 x 3 (rooms, b = 3) -> the smallest x 6 = 0.1875
+    assert (first["b_only_a"], first["c_only_b"]) == (6, 0) and first["p"] == pytest.approx(1 / 32)
+    assert first["p_holm"] == pytest.approx(0.1875)
+    assert [r["p_holm"] for r in mcnemar] == pytest.approx(ss.holm([r["p"] for r in mcnemar]))
+    assert "0.1875" in text
+
+    jerk = json.loads((report_dir / "seed_jerk.json").read_text())
+    ang = [r for r in jerk if r["metric"] == "ang_jerk"]
+    assert len(ang) == 6 and all(r["hl_ratio"] < 1 and r["p_holm"] is not None for r in ang)  # wobble 0.1 vs 0.3
+    assert all("t" not in r and "welch" not in json.dumps(r).lower() for r in jerk)
+
+    maps = json.loads((report_dir / "seed_maps.json").read_text())
+    assert [m["map"] for m in maps] == ["sparse", "rooms"] and maps[1]["straight_line_share"] < maps[0]["straight_line_share"]
+    assert "One budget for every run: 6000 env steps" in text
+    for m in MAPS:
+        png = report_dir / "figures" / f"profile_{m}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"figures/profile_{m}.png" in text
+    assert len(load_data(data)) == 7
+
+
+def test_report_from_data_refuses_an_empty_folder(tmp_path, capsys):
+    (tmp_path / "d").mkdir()
+    assert main(["report", "--from-data", str(tmp_path / "d"), "--out", str(tmp_path / "r")]) == 2
+    assert "holds no run folder" in capsys.readouterr().err
