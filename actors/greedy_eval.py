@@ -2,6 +2,11 @@
 
 It uses the same protocol (start and goals for a map) and the same episode loop as `zenav eval`
 (zenav.actors.evaluate), so a point on the curve and a final evaluation measure the same thing.
+
+With an `executor` (the learner process passes a one-worker process pool, `eval_process_pool`)
+the episodes run in that process: an evaluation then costs the learner no CPU time and no GIL,
+only a core the actors leave idle (64 episodes on `validation` take ~7 s of one core, which a
+thread in the learner process took from its updates).
 """
 
 from __future__ import annotations
@@ -9,6 +14,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 import threading
+from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 import numpy as np
@@ -25,8 +32,11 @@ log = logging.getLogger("zenav.eval")
 class GreedyEvaluator:
     """Runs the map's start/goal protocol with the greedy policy and logs `eval/*` metrics."""
 
-    def __init__(self, env_cfg: EnvConfig, eval_map: str, every: int, episodes: int, seed: int) -> None:
+    def __init__(self, env_cfg: EnvConfig, eval_map: str, every: int, episodes: int, seed: int,
+                 executor: Executor | None = None) -> None:
         self.every = every
+        self.executor = executor
+        """Where the episodes run (None: in the calling thread)."""
         self.env_cfg = dataclasses.replace(env_cfg, map=eval_map)
         self.map = load_map(eval_map)
         self.start, self.goals, _ = protocol(self.map, episodes, seed, self.env_cfg)
@@ -40,9 +50,15 @@ class GreedyEvaluator:
 
     def run(self, msg: WeightsMessage, env_steps: int, logger: Any | None) -> float:
         self.next_at = env_steps + self.every
-        policy = Policy.from_weights(msg)
-        records = run_episodes(policy, self.env_cfg, self.map, self.start, self.goals, seed=0)
-        outcomes = [r["outcome"] for r in records]
+        outcomes = None
+        if self.executor is not None:
+            try:
+                outcomes, returns = self.executor.submit(_episodes, msg, self.env_cfg, self.map, self.start, self.goals).result()
+            except (BrokenProcessPool, RuntimeError) as err:  # the worker died (a signal, memory): evaluate here from now on
+                log.warning("evaluation process unavailable (%s); evaluating in the learner process", err or type(err).__name__)
+                self.executor = None
+        if outcomes is None:
+            outcomes, returns = _episodes(msg, self.env_cfg, self.map, self.start, self.goals)
         rate = outcomes.count("success") / len(outcomes)
         with self._lock:
             self.last = rate
@@ -51,8 +67,44 @@ class GreedyEvaluator:
             logger.log(env_steps, **{
                 "eval/success_rate": rate,
                 "eval/collision_rate": outcomes.count("collision") / len(outcomes),
-                "eval/return": float(np.mean([r["return"] for r in records])),
+                "eval/return": float(np.mean(returns)),
                 "eval/policy_version": msg.version,
             })
         log.info("eval on %s at %d env steps (policy v%d): success %.1f%%", self.map.name, env_steps, msg.version, 100 * rate)
         return rate
+
+
+def _episodes(msg: WeightsMessage, env_cfg: EnvConfig, nav_map: Any, start: Any, goals: np.ndarray) -> tuple[list[str], list[float]]:
+    """The outcomes and returns of the protocol's episodes (picklable: runs in the evaluation process too)."""
+    records = run_episodes(Policy.from_weights(msg), env_cfg, nav_map, start, goals, seed=0)
+    return [r["outcome"] for r in records], [float(r["return"]) for r in records]
+
+
+def _worker_setup(parent: int) -> None:
+    """The evaluation worker: one torch thread; Ctrl-C is the learner's to handle (it shuts the pool down), and
+    the worker exits by itself when the learner is gone (a kill -9 leaves no orphan behind)."""
+    import os
+    import signal
+    import time
+
+    import torch
+
+    torch.set_num_threads(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch_parent() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(0)
+
+    threading.Thread(target=watch_parent, daemon=True, name="watch-learner").start()
+
+
+def eval_process_pool() -> ProcessPoolExecutor:
+    """One spawned worker process (one torch thread) for the learner's evaluations."""
+    import multiprocessing as mp
+
+    import os
+
+    return ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"), initializer=_worker_setup,
+                               initargs=(os.getpid(),))

@@ -154,8 +154,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--transport", choices=["zenoh", "inproc"], default="zenoh")
     p.add_argument("--actors", type=nonnegative_int)
 
-    p = sub.add_parser("bench", help="benchmarks: sim | learner | transport | e2e | soak | solve")
-    p.add_argument("what", choices=["sim", "learner", "transport", "e2e", "soak", "solve"])
+    p = sub.add_parser("bench", help="benchmarks: sim | learner | transport | e2e | soak | solve | scaling")
+    p.add_argument("what", choices=["sim", "learner", "transport", "e2e", "soak", "solve", "scaling"])
     p.add_argument("--minutes", type=positive_float, default=None,
                    help="soak: length of the sampled run (default 30); solve: training per seed (default 10)")
     p.add_argument("--json", action="store_true", help="print a JSON list of records")
@@ -405,6 +405,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     elif args.what == "soak":
         from zenav.deploy.bench.soak import run as run_soak
         run_soak(minutes=args.minutes or 30.0, json_out=args.json)
+    elif args.what == "scaling":
+        from zenav.deploy.bench.scaling import run as run_scaling
+        run_scaling(json_out=args.json)
     elif args.what == "solve":
         from zenav.deploy.bench.solve import SolveError, parse_train_args, run as run_solve
         try:

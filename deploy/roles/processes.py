@@ -136,6 +136,10 @@ def learner_main(pcfg: LearnerProcessConfig, stop: Any = None) -> int:
             token.undeclare()
             logger.close()
             return EXIT_ERROR
+        if evaluator is not None:  # evaluations in a process of their own: no CPU or GIL taken from the updates
+            from zenav.actors.greedy_eval import eval_process_pool
+
+            evaluator.executor = eval_process_pool()
         status = lambda: learner_status(learner, stream, members, evaluator, out)  # noqa: E731
         server = StatusServer(session, cfg.name, status)  # zenav/<run>/status -> JSON
         eval_thread = threading.Thread(target=_evaluate_periodically, args=(evaluator, weights, learner, logger, stop),
@@ -161,7 +165,12 @@ def learner_main(pcfg: LearnerProcessConfig, stop: Any = None) -> int:
             if eval_thread:
                 eval_thread.join(timeout=60)
             if evaluator is not None and learner.updates > 0 and weights.latest is not None and code == EXIT_OK:
-                evaluator.run(weights.latest, learner.env_steps, logger)
+                try:
+                    evaluator.run(weights.latest, learner.env_steps, logger)
+                except Exception:  # a broken evaluation process must not lose the final status
+                    log.exception("final greedy evaluation failed")
+            if evaluator is not None and evaluator.executor is not None:
+                evaluator.executor.shutdown(wait=False, cancel_futures=True)
             server.close()
             unprocessed = _unprocessed_rows(stream)
             final = status()
