@@ -165,7 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "flushing off and on")
     p.add_argument("--seeds", default="0,1,2", help="solve: comma-separated training seeds (default 0,1,2)")
     p.add_argument("--train-args", default="", metavar="'FLAGS'",
-                   help="solve: the `zenav train` flags of the config to time, quoted (default: none, i.e. the defaults)")
+                   help="solve: the `zenav train` flags of the config to time, as one argument with '=' (--train-args='--n-step 3'); default: none, i.e. the defaults")
     p.add_argument("--label", default="default", help="solve: the config's name in the results (default: default)")
     p.add_argument("--out", default="docs/results/solve", help="solve: results folder (default docs/results/solve)")
     p.add_argument("--snapshot-every", type=positive_float, default=30.0,

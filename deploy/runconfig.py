@@ -39,6 +39,11 @@ DEFAULT_RUN = "zenav"
 """The default run name: two commands on one machine meet without flags."""
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where a local learner listens and actors connect when no endpoint is given."""
+FAST_SAC_UPDATES_PER_ENV_STEP = 0.5
+"""`zenav train`'s default update-to-data ratio for SAC at the small profile (when [learner]
+samples_per_insert is not given): one update per two env steps, so the actor, which has cores to
+spare, feeds the learner fresher data (measured with `zenav bench solve`, docs/results/solve/).
+Every other algorithm and profile keeps one update per env step unless the config says otherwise."""
 
 
 @dataclass
@@ -228,6 +233,9 @@ def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | Non
     learner_changes = {k: v for k, v in (learner_flags or {}).items() if v is not None}
     if learner_changes:
         cfg.learner = from_dict(LearnerServiceConfig, {**dataclasses.asdict(cfg.learner), **learner_changes}, "flags")
+    if cfg.learner.samples_per_insert is None and cfg.profile == "small" and cfg.algo == "sac":
+        batch = cfg.algo_config().batch_size
+        cfg.learner = dataclasses.replace(cfg.learner, samples_per_insert=FAST_SAC_UPDATES_PER_ENV_STEP * batch)
     validate_run_config(cfg)
     # one source of truth: the resolved values everywhere they are held, so config.json records what runs
     max_steps, max_seconds = cfg.budget()

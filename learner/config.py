@@ -49,8 +49,16 @@ _PER_ALGO: dict[str, dict[str, Any]] = {
 }
 _PER_PROFILE: dict[str, dict[str, Any]] = {
     "paper": {"hidden": (800, 600), "batch_size": 256, "buffer_size": 1_000_000, "learning_starts": 5_000},
-    "small": {"hidden": (256, 256), "batch_size": 128, "buffer_size": 100_000, "learning_starts": 1_000},
+    "small": {"hidden": (128, 128), "batch_size": 128, "buffer_size": 100_000, "learning_starts": 1_000},
 }
+# The fast default of `zenav train` (SAC at the small profile), chosen with `zenav bench solve` on the
+# validation map (docs/results/solve/): learning rates 1e-3 for actor, critic and temperature, and proportional prioritized replay.
+# Every other algorithm and profile keeps Table 1's rates and uniform replay.
+_PER_PROFILE_ALGO: dict[tuple[str, str], dict[str, Any]] = {
+    ("small", "sac"): {"actor_lr": 1e-3, "critic_lr": 1e-3, "alpha_lr": 1e-3, "prioritized": True},
+}
+_DEFAULTS_ELSEWHERE: dict[str, Any] = {"alpha_lr": 3e-4, "prioritized": False}
+"""What alpha_lr and prioritized are outside the table above (SAC's Table 1 rate; uniform replay)."""
 
 
 @dataclass
@@ -67,7 +75,7 @@ class AlgoConfig:
     """Adam learning rate of the actor: DDPG/TD3 1e-4, SAC 3e-4."""
     critic_lr: float | None = None  # Table 1
     """Adam learning rate of the critic(s): DDPG/TD3 1e-3, SAC 3e-4."""
-    alpha_lr: float = 3e-4
+    alpha_lr: float | None = None
     """Adam learning rate of SAC's log-temperature (same as SAC's other rates)."""
     batch_size: int | None = None  # Table 1
     """Transitions per gradient step; paper 256."""
@@ -97,7 +105,7 @@ class AlgoConfig:
     gives its last rows fewer steps, each with its own discount gamma^m."""
     learning_starts: int | None = None
     """Warm-up transitions collected with uniform random actions before the first update."""
-    prioritized: bool = False
+    prioritized: bool | None = None
     """Proportional prioritized replay (Schaul et al. 2016, as in Ape-X) instead of uniform sampling (the paper's)."""
     per_alpha: float = 0.6
     """How strongly priorities skew sampling: P(i) ~ (|TD error_i| + per_eps)^alpha; 0 is uniform (Ape-X: 0.6)."""
@@ -123,7 +131,9 @@ class AlgoConfig:
             raise ConfigError(f"unknown profile {self.profile!r}; valid: {', '.join(PROFILES)}")
         if self.device not in DEVICES:
             raise ConfigError(f"unknown device {self.device!r}; valid: {', '.join(DEVICES)}")
-        for name, value in {**_PER_ALGO[self.algo], **_PER_PROFILE[self.profile]}.items():
+        defaults = {**_DEFAULTS_ELSEWHERE, **_PER_ALGO[self.algo], **_PER_PROFILE[self.profile],
+                    **_PER_PROFILE_ALGO.get((self.profile, self.algo), {})}
+        for name, value in defaults.items():
             if getattr(self, name) is None:
                 setattr(self, name, value)
         self.hidden = tuple(int(width) for width in self.hidden)  # type: ignore[union-attr]

@@ -151,6 +151,9 @@ def peer_settings(train_args: list[str]) -> dict[str, Any]:
     algo = cfg.algo_config()
     if algo.algo != "sac":
         raise SolveError(f"the SB3 peer is SAC; these train args select {algo.algo}")
+    if len({algo.actor_lr, algo.critic_lr, algo.alpha_lr}) > 1:
+        raise SolveError(f"SB3's SAC takes one learning rate for actor, critics and temperature; these train args give "
+                         f"{algo.actor_lr}, {algo.critic_lr} and {algo.alpha_lr} (use --peer none, or one rate)")
     return {"hidden": list(algo.hidden), "batch_size": algo.batch_size, "buffer_size": algo.buffer_size,
             "learning_starts": algo.learning_starts, "lr": algo.actor_lr, "gamma": algo.gamma, "tau": algo.tau,
             "target_entropy": algo.target_entropy, "map": cfg.map, "reward": cfg.reward}
