@@ -319,3 +319,22 @@ def _print_table(summary: dict[str, Any]) -> None:
 
 def parse_train_args(text: str) -> list[str]:
     return shlex.split(text or "")
+
+
+def results_table(out: Path) -> str:
+    """A markdown table of every (label, kind, seed) result under `out` (`zenav bench solve --table`), from the files alone.
+
+    Columns: updates and env steps at the end, the greedy success on the validation map (best
+    snapshot, mean of the last three, final policy), the seconds to 80/90/95% on it, and the final
+    success on `cluttered` (the test map: shown, never used to choose between configs)."""
+    rows = ["| config | kind | seed | updates | env steps | val. best | val. last 3 | val. final | to 80 / 90 / 95% (s) | cluttered |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    for path in sorted(Path(out).glob("*/*-seed*.json")):
+        r = json.loads(path.read_text())
+        curve = sorted(r["curve"], key=lambda p: p["t"])
+        last3 = float(np.mean([p["success"] for p in curve[-3:]]))
+        reach = " / ".join("-" if r["reach"][k] is None else f"{r['reach'][k]['t']:.0f}" for k in ("80", "90", "95"))
+        rows.append(f"| {r['label']} | {r['kind']} | {r['seed']} | {curve[-1]['updates']:,} | {curve[-1]['env_steps']:,} | "
+                    f"{100 * max(p['success'] for p in curve):.1f}% | {100 * last3:.1f}% | {100 * r['final']['validation']['success']:.1f}% | "
+                    f"{reach} | {100 * r['final']['cluttered']['success']:.1f}% |")
+    return "\n".join(rows)
