@@ -15,6 +15,7 @@ import dataclasses
 import logging
 import threading
 from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import TimeoutError as FuturesTimeout
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
@@ -27,6 +28,9 @@ from zenav.common.sim import EnvConfig
 from zenav.common.types import WeightsMessage
 
 log = logging.getLogger("zenav.eval")
+
+EVAL_TIMEOUT_S = 600.0
+"""An evaluation in the worker process that takes longer than this counts as a hung worker."""
 
 
 class GreedyEvaluator:
@@ -53,9 +57,12 @@ class GreedyEvaluator:
         outcomes = None
         if self.executor is not None:
             try:
-                outcomes, returns = self.executor.submit(_episodes, msg, self.env_cfg, self.map, self.start, self.goals).result()
-            except (BrokenProcessPool, RuntimeError) as err:  # the worker died (a signal, memory): evaluate here from now on
-                log.warning("evaluation process unavailable (%s); evaluating in the learner process", err or type(err).__name__)
+                future = self.executor.submit(_episodes, msg, self.env_cfg, self.map, self.start, self.goals)
+                outcomes, returns = future.result(timeout=EVAL_TIMEOUT_S)
+            except (BrokenProcessPool, FuturesTimeout) as err:  # the worker died (a signal, memory) or hangs
+                log.warning("evaluation process unavailable (%s); evaluating in the learner process from now on",
+                            str(err) or type(err).__name__)
+                self.executor.shutdown(wait=False, cancel_futures=True)
                 self.executor = None
         if outcomes is None:
             outcomes, returns = _episodes(msg, self.env_cfg, self.map, self.start, self.goals)

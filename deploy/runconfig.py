@@ -39,6 +39,11 @@ DEFAULT_RUN = "zenav"
 """The default run name: two commands on one machine meet without flags."""
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where a local learner listens and actors connect when no endpoint is given."""
+TABLE1_ALGO: dict[str, dict[str, Any]] = {
+    "sac": {"actor_lr": 3e-4, "critic_lr": 3e-4, "alpha_lr": 3e-4, "prioritized": False},
+    "td3": {"prioritized": False}, "ddpg": {"prioritized": False},
+}
+"""What `table1=True` pins unless the config names it: the small profile's fast SAC back to Table 1."""
 FAST_SAC_UPDATES_PER_ENV_STEP = 0.5
 """`zenav train`'s default update-to-data ratio for SAC at the small profile (when [learner]
 samples_per_insert is not given): one update per two env steps, so the actor, which has cores to
@@ -180,8 +185,11 @@ def validate_run_config(cfg: RunConfig) -> None:
 
 
 def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | None = None,
-                    learner_flags: dict[str, Any] | None = None, **flags: Any) -> RunConfig:
+                    learner_flags: dict[str, Any] | None = None, table1: bool = False, **flags: Any) -> RunConfig:
     """Defaults, then the TOML file, then the flags that were given (None = not given).
+
+    `table1`: Table 1's learning rates and uniform replay for every algorithm at any profile unless the
+    file or a flag names them, and no fast-SAC update ratio (the experiment grid's comparisons).
 
     `flags` are RunConfig fields (plus `device`, `bf16` and `threads`, which go to [algo]);
     `algo_flags` and `learner_flags` are [algo] and [learner] keys from the command line.
@@ -233,7 +241,9 @@ def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | Non
     learner_changes = {k: v for k, v in (learner_flags or {}).items() if v is not None}
     if learner_changes:
         cfg.learner = from_dict(LearnerServiceConfig, {**dataclasses.asdict(cfg.learner), **learner_changes}, "flags")
-    if cfg.learner.samples_per_insert is None and cfg.profile == "small" and cfg.algo == "sac":
+    if table1:  # every algorithm as Table 1 has it, whatever the profile (`zenav experiment` compares them)
+        cfg.algo_overrides = {**TABLE1_ALGO.get(cfg.algo, {}), **cfg.algo_overrides}
+    elif cfg.learner.samples_per_insert is None and cfg.profile == "small" and cfg.algo == "sac":
         batch = cfg.algo_config().batch_size
         cfg.learner = dataclasses.replace(cfg.learner, samples_per_insert=FAST_SAC_UPDATES_PER_ENV_STEP * batch)
     validate_run_config(cfg)

@@ -7,7 +7,7 @@ smoothing, no delay; `algo_config("ddpg")` sets those values and `DDPG` reuses `
 Bootstrapping uses `terminations` only: a truncated transition still bootstraps from its real
 next observation (the replay sample carries no truncation flag on purpose).
 
-Two options of AlgoConfig, off by default: n-step returns (`n_step`), where a sample carries a
+Two options of AlgoConfig (off in the paper profile; prioritized replay on for the small profile's SAC): n-step returns (`n_step`), where a sample carries a
 discount per row (gamma^m of an m-step row) that replaces gamma in the target; and prioritized
 replay (`prioritized`), where it carries importance weights that weight each row's squared TD
 error in the critic loss, and `update` returns the rows' new |TD error| as "td_errors". A sample

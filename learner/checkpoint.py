@@ -159,8 +159,8 @@ def check_compatible(checkpoint: dict[str, Any], algorithm: Any, ignore: tuple[s
             f"checkpoint is for algo {checkpoint['algo']!r} but this learner runs {algorithm.name!r}"
         )
     current = _config_dict(algorithm.config)
-    # a checkpoint from before a setting existed ran with that setting's default (e.g. n_step 1, no PER)
-    saved = {**_field_defaults(algorithm.config), **checkpoint.get("algo_config", {})}
+    # a checkpoint from before a setting existed ran with what the code did then (n_step 1, uniform replay...)
+    saved = {**_field_defaults(algorithm.config), **BEFORE_SETTINGS_EXISTED, **checkpoint.get("algo_config", {})}
     differing = [
         f"{key}: checkpoint {saved.get(key)!r} vs now {current.get(key)!r}"
         for key in sorted(set(saved) | set(current))
@@ -168,6 +168,13 @@ def check_compatible(checkpoint: dict[str, Any], algorithm: Any, ignore: tuple[s
     ]
     if differing:
         raise CheckpointError("checkpoint config does not match this learner's: " + "; ".join(differing))
+
+
+BEFORE_SETTINGS_EXISTED: dict[str, Any] = {
+    "n_step": 1, "prioritized": False, "per_alpha": 0.6, "per_beta": 0.4, "per_beta_updates": 100_000, "per_eps": 1e-6,
+}
+"""What a learner did before these AlgoConfig settings existed: a checkpoint without them ran that way (a
+field's declared default may be None, filled per profile, so it cannot stand in for the old behaviour)."""
 
 
 def _field_defaults(config: Any) -> dict[str, Any]:

@@ -12,11 +12,13 @@ TOML table `{algo = "td3"}` all give TD3's Table 1 values; any field set explici
 Profiles:
 - ``paper``: Table 1 exactly: hidden [800, 600], batch 256, buffer 1e6 (the default of
   `zenav experiment`).
-- ``small``: for quick local runs and tests: hidden (256, 256), batch 128, buffer 100_000,
-  learning_starts 1_000. Learning rates, gamma, tau and TD3/SAC settings stay as in Table 1.
+- ``small``: `zenav train`'s default, for quick local runs and tests: hidden (128, 128), batch 128,
+  buffer 100_000, learning_starts 1_000. SAC there is the fast SAC `zenav bench solve` chose on the
+  validation map: learning rates 1e-3 and prioritized replay (`_PER_PROFILE_ALGO`; the run adds one
+  update per two env steps, zenav.deploy.runconfig). TD3 and DDPG keep Table 1's rates and uniform replay.
 
-Two "levers" for faster learning, off by default (the paper uses neither): `n_step` returns and
-`prioritized` replay, with Ape-X's values (n = 3, alpha 0.6, beta 0.4) as the ones to try.
+Two "levers" from Ape-X, neither in the paper: `n_step` returns (default 1 everywhere) and
+`prioritized` replay (Ape-X's alpha 0.6, beta 0.4; on only for the small profile's SAC).
 
 `AlgoConfig.bf16` is off (fp32, what the paper ran); a run (zenav.deploy.runconfig.RunConfig)
 turns it on by default where the hardware does bf16 matmuls natively (AMX / AVX512-BF16 CPUs,
@@ -189,7 +191,7 @@ class LearnerServiceConfig:
     checkpoint_every_updates: int = 0
     """Also write it every this many updates (0: off)."""
     snapshot_every_s: float = 0.0
-    """Keep the greedy policy every this many wall-clock seconds as run_dir/snapshots/s<seconds>.pt (0: off).
+    """Keep the greedy policy every this many wall-clock seconds as run_dir/snapshots/s<seconds>-u<updates>.pt (0: off).
 
     A snapshot is the checkpoint's policy entry with the run's counters and clock (tens of kB at the
     small profile, ~1 ms to write), so `zenav eval --checkpoint` reads it and `zenav bench solve`

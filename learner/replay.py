@@ -8,7 +8,7 @@ Whole batches go in with at most two slice copies (one on wrap-around), never a 
 loop. Rows with a non-finite value anywhere are dropped and counted in `rejected`, never stored:
 one NaN in a critic target poisons every network that samples it.
 
-Two options (both off by default, see AlgoConfig): a buffer built with `gamma` keeps a per-row
+Two options (see AlgoConfig; off in the paper profile, prioritized replay on for the small profile's SAC): a buffer built with `gamma` keeps a per-row
 discount column for n-step returns (gamma^m of an m-step row; rows sent without one get gamma),
 and `PrioritizedReplayBuffer` samples in proportion to priority from a vectorised sum tree
 (another 16 bytes per row of capacity, rounded up to a power of two). `make_replay(cfg)` picks.
@@ -109,6 +109,8 @@ class ReplayBuffer:
             & np.isfinite(batch.actions).all(axis=1)
             & np.isfinite(batch.rewards)
         )
+        if batch.discounts is not None:
+            finite &= np.isfinite(np.asarray(batch.discounts))
         accepted = int(finite.sum())
         self.rejected += n - accepted
         if accepted == 0:

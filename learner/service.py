@@ -647,7 +647,7 @@ class Learner:
         return path
 
     def snapshot(self, now: float | None = None) -> Path | None:
-        """Write the current greedy policy to run_dir/snapshots/s<seconds into the run>.pt (see snapshot_every_s).
+        """Write the current greedy policy to run_dir/snapshots/s<seconds into the run>-u<updates>.pt (snapshot_every_s).
 
         The file holds the checkpoint's policy entry, the run config and the counters plus
         `wall_time` (time.time()) and `run_seconds`, so `load_policy` reads it like latest.pt."""
@@ -659,7 +659,8 @@ class Learner:
             self.publish_weights(self.version + 1)
         msg = self.algorithm.weights_message(self.version)
         counters = {**self._counters(), "wall_time": time.time(), "run_seconds": seconds}
-        path = self.run_dir / "snapshots" / f"s{int(round(seconds)):06d}.pt"
+        # the update count in the name too: a resumed run's clock starts again at 0 and must not overwrite
+        path = self.run_dir / "snapshots" / f"s{int(round(seconds)):06d}-u{self.updates:09d}.pt"
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(".tmp")

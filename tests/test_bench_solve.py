@@ -69,6 +69,8 @@ def test_a_tiny_real_run_gives_a_curve_finals_a_summary_and_a_figure(tmp_path: P
     assert all(0.0 <= p["success"] <= 1.0 for p in record["curve"])
     assert record["curve"][-1]["updates"] > 0 and set(record["final"]) == {"validation", "cluttered"}
     assert summary["zenav"]["seeds"] == [0] and (out / "solve.png").stat().st_size > 1000
-    # resumable: a second call with the same label finds the seed done and trains nothing
-    again = solve.run([0], 0.25, 5.0, ["--hidden", "32,32"], "tiny", out, peer="none", episodes=8)
+    # resumable: a second call with the same label and settings finds the seed done and trains nothing
+    again = solve.run([0], 0.25, 5.0, ["--hidden", "32,32", "--learning-starts", "200"], "tiny", out, peer="none", episodes=8)
     assert again["zenav"] == summary["zenav"]
+    with pytest.raises(solve.SolveError, match="other settings"):  # other settings under the same label: refused
+        solve.run([0], 0.25, 5.0, ["--hidden", "64,64"], "tiny", out, peer="none", episodes=8)

@@ -434,9 +434,11 @@ def test_policy_snapshots_follow_the_run_clock_and_load_like_a_checkpoint(tmp_pa
         now[0] += 4.0
         stream.push("a", 0, batch(16))
         learner.step()
-    names = sorted(p.name for p in (tmp_path / "snapshots").glob("*.pt"))
-    assert names == ["s000012.pt", "s000020.pt", "s000032.pt"]
-    policy, config = load_policy(tmp_path / "snapshots" / "s000032.pt")
+    names = sorted(p.name.split("-")[0] for p in (tmp_path / "snapshots").glob("*.pt"))
+    assert names == ["s000012", "s000020", "s000032"]
+    last = sorted((tmp_path / "snapshots").glob("s000032-u*.pt"))[0]
+    assert last.name == f"s000032-u{learner.updates:09d}.pt"
+    policy, config = load_policy(last)
     assert config["counters"]["run_seconds"] == 32.0 and config["counters"]["updates"] == learner.updates > 0
     obs = np.random.default_rng(0).uniform(0, 1, (4, OBS)).astype(np.float32)
     np.testing.assert_allclose(policy.act(obs, "greedy", np.random.default_rng(0)), algorithm.greedy_action(obs), atol=1e-6)

@@ -382,7 +382,7 @@ def test_checkpoint_carries_the_discount_column_and_old_ones_load(tmp_path: Path
     np.testing.assert_array_equal(again.tree.tree, replay.tree.tree)
 
     # a checkpoint written before these settings existed: its config lacks them, its replay has no discounts
-    old_cfg = algo_config("sac", "small", hidden=(8, 8), buffer_size=16)
+    old_cfg = algo_config("sac", "small", hidden=(8, 8), buffer_size=16, prioritized=False)  # what an old learner ran
     old_replay = make_replay(old_cfg, OBS_DIM, ACT_DIM)
     old_replay.add(n_step_batch(3))
     old = load_checkpoint(save_checkpoint(tmp_path / "old.pt", algorithm=make_algorithm(old_cfg), counters={},

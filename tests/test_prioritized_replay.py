@@ -112,7 +112,7 @@ def test_prioritized_state_round_trip_and_uniform_states() -> None:
 
 
 def test_prioritized_off_is_the_uniform_buffer_and_stream() -> None:
-    off = make_replay(algo_config("sac", "small", buffer_size=50), OBS_DIM, ACT_DIM, seed=5)
+    off = make_replay(algo_config("sac", "small", buffer_size=50, prioritized=False), OBS_DIM, ACT_DIM, seed=5)
     assert type(off) is ReplayBuffer
     today = ReplayBuffer(50, OBS_DIM, ACT_DIM, seed=5)
     for buf in (off, today):

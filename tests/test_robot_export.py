@@ -27,7 +27,7 @@ COMMITTED = Path(__file__).parent / "data" / "robot_policy"
 def exported(request, tmp_path_factory):
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    algorithm = make_algorithm(algo_config(request.param, "small", bf16=False))  # the small profile: [256, 256]
+    algorithm = make_algorithm(algo_config(request.param, "small", bf16=False))  # the small profile: [128, 128]
     root = tmp_path_factory.mktemp(request.param)
     config = {"env": dataclasses.asdict(EnvConfig(robot_radius=0.2))}
     save_checkpoint(root / "latest.pt", algorithm=algorithm, counters={"version": 7, "env_steps": 4321}, config=config)

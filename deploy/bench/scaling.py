@@ -73,7 +73,7 @@ def measure_actor(hidden: tuple[int, ...], robots: int, windows: int = 3, second
     from zenav.learner.algorithms import make_algorithm
     from zenav.learner.config import algo_config
 
-    msg = make_algorithm(algo_config("sac", "small", hidden=hidden)).weights_message(0)
+    msg = make_algorithm(algo_config("sac", "small", hidden=hidden)).weights_message(1)  # version 0 acts uniformly at random
     actor = Actor(ActorConfig(actor_id="bench", num_envs=robots, seed=0, env=EnvConfig(map="train", reward="dense")),
                   _NullSink(), _FixedWeights(msg))  # type: ignore[arg-type]
     actor.start()

@@ -15,7 +15,10 @@ The peer (`--peer sb3`, on by default): Stable-Baselines3's SAC on the single Gy
 warm-up, learning rate and target entropy as the zenav run, one update per env step (SB3's
 default), the same wall clock, snapshotted and evaluated the same way (its `predict(...,
 deterministic=True)` drives the same episodes). Its process runs alone on the machine, like
-each zenav run.
+each zenav run. The times to 80/90/95% count from each process's launch for both. The budgets
+differ by zenav's start-up: `zenav train --minutes M` counts M from its learner's start (~7 s after
+the launch: imports, Zenoh, the actor's spawn), SB3 stops M minutes after its launch. So a zenav
+run's final policy has about 1% more training time behind it (7 s of 600).
 
 Results are resumable: each (label, kind, seed) is written to `<out>/<label>/<kind>-seed<k>.json`
 as it finishes and skipped when the file is there; `<out>/<label>/summary.json` holds the
@@ -252,8 +255,15 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
         for kind in kinds:
             path = label_dir / f"{kind}-seed{seed}.json"
             if path.is_file():
+                done = json.loads(path.read_text())
+                asked = {"minutes": minutes, "snapshot_every_s": snapshot_every,
+                         "train_args": train_args if kind == "zenav" else settings}
+                differs = [f"{k} {done.get(k)!r} there, {v!r} now" for k, v in asked.items() if done.get(k) != v]
+                if differs:
+                    raise SolveError(f"{path} was measured with other settings ({'; '.join(differs)}): "
+                                     f"use another --label or --out, or delete it to measure again")
                 print(f"{label} {kind} seed {seed}: done before ({path}), skipped", file=sys.stderr)
-                results[kind].append(json.loads(path.read_text()))
+                results[kind].append(done)
                 continue
             run_dir = scratch / f"{label}-{kind}-seed{seed}-{int(time.time())}"
             print(f"{label} {kind} seed {seed}: training {minutes} min in {run_dir} ...", file=sys.stderr, flush=True)

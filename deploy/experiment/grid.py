@@ -314,7 +314,7 @@ def run_config(spec: ExperimentSpec, key: ConfigKey, run_dir: Path, minutes: flo
     cfg = load_run_config(
         spec.config, name=f"zenav-{key.name}", algo=key.algo, reward=key.reward, profile=spec.profile, seed=key.seed,
         map=TRAIN_MAP, eval_map=LEARNING_CURVE_MAP, steps=spec.steps, minutes=minutes, run_dir=str(run_dir),
-        actors=spec.actors,
+        actors=spec.actors, table1=True,  # at the small profile too: the grid compares the algorithms as Table 1 has them
     )
     # the replay buffer goes into every checkpoint: a resumed or extended config learns on as if never stopped
     # (without it the buffer restarts empty, refills, and the curve visibly dips); a full buffer costs
