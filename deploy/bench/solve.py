@@ -213,7 +213,7 @@ def plot(out: Path) -> Path | None:
     files = sorted(out.glob("*/*-seed*.json"))
     if not files:
         return None
-    fig, ax = plt.subplots(figsize=(8, 4.8))
+    fig, ax = plt.subplots(figsize=(10, 4.8))
     colours: dict[str, Any] = {}
     for path in files:
         rec = json.loads(path.read_text())
@@ -228,7 +228,7 @@ def plot(out: Path) -> Path | None:
     ax.set_ylabel(f"greedy success on {VALIDATION} (64 goals), %")
     ax.set_ylim(0, 101)
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     ax.set_title("zenav bench solve: one line per seed")
     fig.tight_layout()
     path = out / "solve.png"

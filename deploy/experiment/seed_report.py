@@ -245,7 +245,9 @@ def write_seed_report(runs: list[RunData], out: Path, maps: list[str] | None = N
     tables["seed_success"] = rows = success_rows(grid, reps, seed)
     md += [f"{h2} Success on the test maps across seeds", "",
            "Per config the per-seed success rates (each over the map's goals); mean and interquartile mean (IQM, "
-           "`scipy.stats.trim_mean(0.25)`: with fewer than 4 seeds it trims nothing and equals the mean) with "
+           "`scipy.stats.trim_mean(0.25)` over all values of the row: it trims int(0.25 n) from each end, so a "
+           "single map with fewer than 4 seeds equals the mean, while 'all test maps' with 3 seeds x 3 maps trims 2 "
+           "at each end) with "
            "95 % stratified-bootstrap intervals over the seeds. 'all test maps' pools the maps as tasks (seeds "
            "resampled within each map).", ""]  # fmt: skip
     md += [md_table(["Config", "Map", "Seeds", "Mean [95% CI]", "IQM [95% CI]", "Per seed"],
