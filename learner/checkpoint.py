@@ -160,7 +160,8 @@ def check_compatible(checkpoint: dict[str, Any], algorithm: Any, ignore: tuple[s
         )
     current = _config_dict(algorithm.config)
     # a checkpoint from before a setting existed ran with what the code did then (n_step 1, uniform replay...)
-    saved = {**_field_defaults(algorithm.config), **BEFORE_SETTINGS_EXISTED, **checkpoint.get("algo_config", {})}
+    before = {key: value for key, value in BEFORE_SETTINGS_EXISTED.items() if key in current}
+    saved = {**_field_defaults(algorithm.config), **before, **checkpoint.get("algo_config", {})}
     differing = [
         f"{key}: checkpoint {saved.get(key)!r} vs now {current.get(key)!r}"
         for key in sorted(set(saved) | set(current))

@@ -62,7 +62,7 @@ def test_sim_robot_and_drive_reach_the_goals_as_eval_does(tmp_path):
     e2e_successes, eval_successes = outcomes.count("success"), eval_outcomes.count("success")
     print(f"sim-robot + drive: {e2e_successes}/64 successes; zenav eval: {eval_successes}/64")
     assert abs(e2e_successes - eval_successes) <= 4, (outcomes, eval_outcomes)
-    assert e2e_successes >= 48  # the policy drives (92% in eval), not just agrees with a failing eval
+    assert e2e_successes >= 48  # the policy drives (90.6% in eval), not just agrees with a failing eval
     # the driver answered (almost) every scan within its period (a loaded machine may miss a few)
     steps, commands = sum(e["steps"] for e in episodes), sum(e["commands"] for e in episodes)
     print(f"{commands} commands for {steps} steps")
