@@ -20,6 +20,7 @@ from zenav.learner.algorithms import make_algorithm
 from zenav.learner.config import algo_config
 from zenav.learner.replay import ReplayBuffer, make_replay
 from zenav.learner.service import Learner, LearnerServiceConfig
+from learner_fakes import Publisher, Stream
 
 RUN = "nstep"
 
@@ -267,26 +268,6 @@ def test_replay_discount_column_and_old_states() -> None:
 def test_make_replay_keeps_no_column_at_n1() -> None:
     assert make_replay(algo_config("sac", "small", n_step=1), OBS_DIM, ACT_DIM).gamma is None
     assert make_replay(algo_config("sac", "small", n_step=3, gamma=0.9), OBS_DIM, ACT_DIM).gamma == 0.9
-
-
-class Stream:
-    def __init__(self, items) -> None:
-        self.items = list(items)
-
-    def drain(self, max_items=None):
-        out, self.items = self.items, []
-        return out
-
-    def close(self) -> None:
-        pass
-
-
-class Publisher:
-    def publish(self, msg) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
 
 
 def test_learner_accepts_honest_n_step_rows_and_drops_bad_discounts(tmp_path: Path) -> None:

@@ -15,6 +15,7 @@ from zenav.learner.algorithms import make_algorithm
 from zenav.learner.config import algo_config
 from zenav.learner.replay import PrioritizedReplayBuffer, ReplayBuffer, SumTree, make_replay
 from zenav.learner.service import Learner, LearnerServiceConfig
+from learner_fakes import Publisher, Stream
 
 
 def rows(n: int, seed: int = 0, first: float = 0.0) -> TransitionBatch:
@@ -162,26 +163,6 @@ def test_weights_scale_each_rows_share_of_the_loss() -> None:
     keep = mask.astype(bool)
     b = half.update(ReplaySample(*(part[keep] for part in sample[:5])))
     assert a["critic_loss"] == pytest.approx(b["critic_loss"] / 2, rel=1e-5)
-
-
-class Stream:
-    def __init__(self, items) -> None:
-        self.items = list(items)
-
-    def drain(self, max_items=None):
-        out, self.items = self.items, []
-        return out
-
-    def close(self) -> None:
-        pass
-
-
-class Publisher:
-    def publish(self, msg) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
 
 
 def test_learner_writes_priorities_back(tmp_path: Path) -> None:
