@@ -153,6 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE.toml", help="settings shared by every config")
     p.add_argument("--transport", choices=["zenoh", "inproc"], default="zenoh")
     p.add_argument("--actors", type=nonnegative_int)
+    p.add_argument("--listen", metavar="ENDPOINT",
+                   help="the learners' Zenoh endpoint, e.g. tcp/127.0.0.1:7460: a second experiment on the same machine "
+                        "(other configs, same --data) needs a port of its own; not part of the results' settings")
 
     p = sub.add_parser("bench", help="benchmarks: sim | learner | transport | e2e | soak | solve | scaling")
     p.add_argument("what", choices=["sim", "learner", "transport", "e2e", "soak", "solve", "scaling"])
@@ -387,6 +390,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         out=Path(args.out), algos=tuple(args.algos), rewards=tuple(args.rewards), seeds=seeds,
         seeds_for=tuple(pairs) + tuple(plan_pairs), data=Path(args.data) if args.data else None,
         profile=args.profile, minutes=args.minutes, steps=args.steps, episodes=args.episodes, config=args.config, transport=args.transport, actors=args.actors,
+        listen=args.listen,
     )
     report = run_experiment(spec)
     print(f"report: {report}")

@@ -118,6 +118,9 @@ class ExperimentSpec:
     """zenoh: learner + actor processes (roles/supervisor.py); inproc: one process (roles/inproc_run.py)."""
     actors: int | None = None
     """Actor processes per config (zenoh); None: the TOML's or one per free core."""
+    listen: str | None = None
+    """The learners' Zenoh endpoint (zenoh transport); None: the TOML's or the default. Not a setting of
+    the results: two experiments on one machine (disjoint configs, one data folder) need two ports."""
 
     def validate(self) -> None:
         """Raise ExperimentError with the reason when the spec cannot run."""
@@ -314,7 +317,7 @@ def run_config(spec: ExperimentSpec, key: ConfigKey, run_dir: Path, minutes: flo
     cfg = load_run_config(
         spec.config, name=f"zenav-{key.name}", algo=key.algo, reward=key.reward, profile=spec.profile, seed=key.seed,
         map=TRAIN_MAP, eval_map=LEARNING_CURVE_MAP, steps=spec.steps, minutes=minutes, run_dir=str(run_dir),
-        actors=spec.actors, table1=True,  # at the small profile too: the grid compares the algorithms as Table 1 has them
+        actors=spec.actors, listen=spec.listen, table1=True,  # at the small profile too: the grid compares the algorithms as Table 1 has them
     )
     # the replay buffer goes into every checkpoint: a resumed or extended config learns on as if never stopped
     # (without it the buffer restarts empty, refills, and the curve visibly dips); a full buffer costs
@@ -617,6 +620,24 @@ def _summary_table(spec: ExperimentSpec, manifest: Manifest, keys: list[ConfigKe
     Console().print(table)
 
 
+def _data_is_complete(spec: ExperimentSpec, manifest: Manifest, key: ConfigKey) -> bool:
+    """A config finished elsewhere (another machine or a lost experiment dir): its compact data folder
+    holds every test map's evaluation and was written under this experiment's settings."""
+    path = spec.data_dir / key.name / "summary.json"
+    if not path.is_file():
+        return False
+    try:
+        summary = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False
+    evals = summary.get("evals") or {}
+    return (summary.get("profile") == spec.profile and summary.get("budget") == {"steps": spec.steps, "minutes": spec.minutes}
+            and summary.get("train_map") == TRAIN_MAP and summary.get("learning_curve_map") == LEARNING_CURVE_MAP
+            and summary.get("config_sha256") == manifest.data["settings"].get("config_sha256")
+            and all(evals.get(m, {}).get("episodes") == spec.episodes for m in EVAL_MAPS)
+            and all((spec.data_dir / key.name / f"eval-{m}.csv.gz").is_file() for m in EVAL_MAPS))  # fmt: skip
+
+
 def _save_data(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest, tag: str) -> None:
     changed = write_config_data(spec, key, manifest)
     if changed:
@@ -638,6 +659,9 @@ def run_experiment(spec: ExperimentSpec) -> Path:
     for index, key in enumerate(keys, 1):
         entry = manifest.entry(key)
         tag = f"[{index}/{len(keys)}] {key.name}"
+        if entry["state"] != "trained" and _data_is_complete(spec, manifest, key):
+            _say(f"{tag}: done already, its compact data in {spec.data_dir / key.name} matches this experiment's settings")
+            continue
         todo_train = not (entry["state"] == "trained" and (spec.out / entry["run_dir"] / "latest.pt").is_file())
         if not todo_train and all(_eval_is_current(spec.out, entry, m, spec.episodes) for m in EVAL_MAPS):
             _save_data(spec, key, manifest, tag)  # a data folder lost or from before this code: (re)written
