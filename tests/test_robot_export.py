@@ -57,10 +57,27 @@ def test_onnx_runtime_equals_torch_on_10000_observations(exported):
         assert np.abs(scripted(torch.from_numpy(obs)).numpy() - run_torch(obs)).max() <= 1e-6
 
 
+def test_the_actor_checkpoint_holds_the_actor_alone_and_acts_like_latest(exported):
+    from zenav.actors.evaluate import load_policy
+    from zenav.common.policy_file import read_checkpoint
+
+    root, _ = exported
+    small = root / "export" / "policy.pt"
+    assert set(read_checkpoint(small)) <= {"policy", "algo", "counters", "config"}  # no critics, optimisers, replay
+    assert small.stat().st_size < (root / "latest.pt").stat().st_size / 2
+    full, full_config = load_policy(root / "latest.pt")
+    alone, alone_config = load_policy(small)
+    obs = observations(500, seed=3)
+    rng = np.random.default_rng(0)
+    np.testing.assert_array_equal(alone.act(obs, "greedy", rng), full.act(obs, "greedy", rng))
+    assert alone_config["counters"]["env_steps"] == full_config["counters"]["env_steps"] == 4321
+    assert json.loads((root / "export" / "policy.json").read_text())["files"]["checkpoint"] == "policy.pt"
+
+
 def test_policy_json_describes_the_policy(exported):
     root, config = exported
     meta = json.loads((root / "export" / "policy.json").read_text())
-    assert meta["files"] == {"onnx": "policy.onnx", "torchscript": "policy.torchscript.pt"}
+    assert meta["files"] == {"onnx": "policy.onnx", "torchscript": "policy.torchscript.pt", "checkpoint": "policy.pt"}
     lidar = meta["observation"]["lidar"]
     assert (lidar["num_sectors"], lidar["num_beams"], lidar["fov_deg"], lidar["range_max"]) == (21, 63, 180.0, 5.0)
     assert meta["observation"]["goal_distance"]["scale"] == 10.0

@@ -4,7 +4,9 @@ The ONNX graph is written directly from the actor's layers with the `onnx` packa
 Gemm + Relu for each hidden layer, Gemm for the output head (SAC's mean head; TD3/DDPG's
 action head), then Tanh: exactly `network.greedy(obs)` (networks.py: SAC acts greedily with
 tanh(mean)). Input `obs` (batch, 25) float32, output `action` (batch, 2) float32 in [-1, 1].
-TorchScript (`torch.jit.trace` of the same greedy function) is written beside it for torch users.
+TorchScript (`torch.jit.trace` of the same greedy function) is written beside it for torch users,
+and `policy.pt`, the checkpoint's actor alone (its policy entry, run config and counters: no critics,
+optimisers or replay buffer), which `zenav eval --checkpoint DIR/policy.pt` reads like a latest.pt.
 
 `policy.json` says what the policy expects and returns: the lidar sectors (count, field of view,
 beams they were taken from, range maximum and scaling), the goal distance and bearing scaling,
@@ -27,6 +29,7 @@ from zenav.deploy.robot.runtime import FORMAT, FORMAT_VERSION, POLICY_JSON
 
 ONNX_FILE = "policy.onnx"
 TORCHSCRIPT_FILE = "policy.torchscript.pt"
+CHECKPOINT_FILE = "policy.pt"
 OPSET = 17
 
 
@@ -140,8 +143,28 @@ def policy_json(policy, run_config: dict[str, Any], env, files: dict[str, str]) 
     }
 
 
+def actor_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
+    """Write the checkpoint's actor alone to `out` (a file): the policy entry, algo, run config and
+    counters of a learner checkpoint or policy snapshot, which `load_policy` reads like the original."""
+    import torch
+
+    from zenav.common.policy_file import POLICY_KEY, read_checkpoint
+
+    path = Path(checkpoint)
+    ckpt = read_checkpoint(path / "latest.pt" if path.is_dir() else path)
+    if POLICY_KEY not in ckpt:
+        raise ValueError(f"{checkpoint}: no policy entry in this checkpoint")
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_suffix(".tmp")
+    torch.save({key: ckpt[key] for key in (POLICY_KEY, "algo", "counters", "config") if key in ckpt}, tmp)
+    tmp.replace(out)
+    return out
+
+
 def export(checkpoint: str | Path, out: str | Path, torchscript: bool = True) -> dict[str, Any]:
-    """Write policy.onnx (+ policy.torchscript.pt) and policy.json to `out`; returns the policy.json dict."""
+    """Write policy.onnx (+ policy.torchscript.pt), policy.pt (the actor alone) and policy.json to `out`;
+    returns the policy.json dict."""
     import onnx
     import torch
 
@@ -163,6 +186,8 @@ def export(checkpoint: str | Path, out: str | Path, torchscript: bool = True) ->
             traced = torch.jit.trace(greedy, torch.zeros(1, policy.obs_dim))
             traced.save(str(out / TORCHSCRIPT_FILE))
         files["torchscript"] = TORCHSCRIPT_FILE
+    actor_checkpoint(checkpoint, out / CHECKPOINT_FILE)
+    files["checkpoint"] = CHECKPOINT_FILE
     meta = policy_json(policy, run_config, env, files)
     (out / POLICY_JSON).write_text(json.dumps(meta, indent=1) + "\n")
     return meta
