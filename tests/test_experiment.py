@@ -121,6 +121,22 @@ def test_a_partial_experiment_is_completed_by_a_rerun(experiment, toml, tmp_path
                        "eval/cluttered/sac-dense-s1/episodes.json", "report/report.md"}  # fmt: skip
 
 
+def test_a_config_whose_compact_data_matches_is_not_trained_again(experiment, toml, tmp_path) -> None:
+    data = tmp_path / "data"  # the committed data of an experiment whose run dirs were lost (another machine)
+    shutil.copytree(experiment[0] / "data", data)
+    other = data / "td3-dense-s0" / "summary.json"  # ... one config from another budget: trained again
+    summary = json.loads(other.read_text())
+    summary["budget"]["steps"] = 999
+    other.write_text(json.dumps(summary))
+    out = tmp_path / "new"
+    run_experiment(tiny_spec(out, toml, algos=("td3",), rewards=("dense", "slam"), seeds=(0, 1), data=data))
+    assert sorted(p.name for p in (out / "runs").iterdir()) == ["td3-dense-s0"]
+    assert manifest(out)["configs"]["td3-dense-s0"]["state"] == "trained"
+    assert json.loads(other.read_text())["budget"]["steps"] == 300  # rewritten by the new training
+    assert run_experiment(tiny_spec(tmp_path / "third", toml, algos=("td3",), rewards=("slam",), seeds=(0, 1), data=data)) == data
+    assert not (tmp_path / "third" / "runs").exists()
+
+
 @pytest.mark.parametrize("changes, message", [
     ({"algos": ("sac", "ppo")}, "unknown algo.*'ppo'"),
     ({"rewards": ("shaped",)}, "unknown reward.*'shaped'"),
@@ -182,10 +198,10 @@ def test_zenoh_transport(tmp_path, toml) -> None:
     with socket.socket() as sock:  # a free loopback port, so parallel runs do not meet
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]
-    config = tmp_path / "zenoh.toml"
-    config.write_text(TINY_TOML.replace("[run]", f'[run]\nlisten = "tcp/127.0.0.1:{port}"', 1))
-    out = tmp_path / "z"
-    report = run_experiment(tiny_spec(out, config, algos=("td3",), rewards=("slam",), seeds=(0,), transport="zenoh", actors=1))
+    out = tmp_path / "z"  # the endpoint from --listen, not the TOML: not one of the results' settings
+    report = run_experiment(tiny_spec(out, toml, algos=("td3",), rewards=("slam",), seeds=(0,), transport="zenoh", actors=1,
+                                      listen=f"tcp/127.0.0.1:{port}"))
+    assert json.loads((out / "runs" / "td3-slam-s0" / "config.json").read_text())["listen"] == f"tcp/127.0.0.1:{port}"
     entry = manifest(out)["configs"]["td3-slam-s0"]
     assert entry["state"] == "trained" and "reached" in entry["stop_reason"] and set(entry["evals"]) == set(EVAL_MAPS)
     assert (out / "runs" / "td3-slam-s0" / "logs" / "actor-0.log").exists() and report.is_file()

@@ -656,11 +656,13 @@ def run_experiment(spec: ExperimentSpec) -> Path:
 
     write_maps(spec.data_dir, list(EVAL_MAPS))  # the test maps' difficulty, for the report (once)
     started = time.monotonic()
+    from_data: set[ConfigKey] = set()
     for index, key in enumerate(keys, 1):
         entry = manifest.entry(key)
         tag = f"[{index}/{len(keys)}] {key.name}"
         if entry["state"] != "trained" and _data_is_complete(spec, manifest, key):
             _say(f"{tag}: done already, its compact data in {spec.data_dir / key.name} matches this experiment's settings")
+            from_data.add(key)
             continue
         todo_train = not (entry["state"] == "trained" and (spec.out / entry["run_dir"] / "latest.pt").is_file())
         if not todo_train and all(_eval_is_current(spec.out, entry, m, spec.episodes) for m in EVAL_MAPS):
@@ -691,6 +693,10 @@ def run_experiment(spec: ExperimentSpec) -> Path:
         _say(f"{tag}: finished in {time.monotonic() - t0:.0f} s (eval {time.monotonic() - t_eval:.0f} s), "
              f"{entry.get('env_steps') or 0:,} env steps; success {_rates_text(entry)}")  # fmt: skip
     inputs = _report_inputs(manifest, keys)
+    if not inputs and from_data:  # nothing trained here: the data folder holds every result (zenav report --from-data)
+        _say(f"experiment {spec.out}: all {len(keys)} configs are done in {spec.data_dir}; "
+             f"zenav report --from-data {spec.data_dir} --out DIR builds their report")
+        return spec.data_dir
     if not inputs:
         failed = [f"{k.name}: {manifest.entry(k).get('error')}" for k in keys]
         raise ExperimentError("no config was trained and evaluated: " + "; ".join(failed))
@@ -702,7 +708,7 @@ def run_experiment(spec: ExperimentSpec) -> Path:
                                    "written": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}  # fmt: skip
         manifest.save()
     _summary_table(spec, manifest, keys, seed_aggregate(manifest, keys))
-    failed = [k.name for k in keys if manifest.entry(k)["state"] != "trained" or set(manifest.entry(k)["evals"]) != set(EVAL_MAPS)]
+    failed = [k.name for k in keys if k not in from_data and manifest.entry(k)["state"] != "trained" or set(manifest.entry(k)["evals"]) != set(EVAL_MAPS)]
     _say(f"experiment {spec.out}: {len(keys) - len(failed)}/{len(keys)} configs trained and evaluated in "
          f"{time.monotonic() - started:.0f} s" + (f"; failed: {', '.join(failed)}" if failed else "") + f"; report {report}")
     return report
