@@ -142,6 +142,15 @@ def test_compact_data_then_report_from_data_alone(tmp_path):
     assert len(ang) == 6 and all(r["hl_ratio"] < 1 and r["p_holm"] is not None for r in ang)  # wobble 0.1 vs 0.3
     assert all("t" not in r and "welch" not in json.dumps(r).lower() for r in jerk)
 
+    paths = json.loads((report_dir / "seed_episodes.json").read_text())
+    dense = next(r for r in paths if r["config"] == "SAC-Dense" and r["map"] == "sparse")
+    # steps 20 + goal % 5 over each seed's successes: medians 21.5, 21.5, 21.5 (goals 0-7, 0-5, 0-3) and 21 (0-6)
+    assert (dense["successes"], dense["episodes"], dense["seeds_with_success"]) == (25, 32, 4)
+    assert (dense["steps_median"], dense["steps_min"], dense["steps_max"]) == (21.5, 21.0, 21.5)
+    assert "| SAC-Dense | sparse | 25/32 |" in text
+    png = report_dir / "figures" / "learning_validation.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and "figures/learning_validation.png" in text
+
     maps = json.loads((report_dir / "seed_maps.json").read_text())
     assert [m["map"] for m in maps] == ["sparse", "rooms"] and maps[1]["straight_line_share"] < maps[0]["straight_line_share"]
     assert "One budget for every run: 6000 env steps" in text
@@ -149,6 +158,22 @@ def test_compact_data_then_report_from_data_alone(tmp_path):
         png = report_dir / "figures" / f"profile_{m}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f"figures/profile_{m}.png" in text
     assert len(load_data(data)) == 7
+
+
+def test_algorithms_are_compared_within_each_reward():
+    from zenav.deploy.experiment.seed_data import RunData
+    from zenav.deploy.experiment.seed_report import _Grid, improvement_rows
+
+    def run(algo, seed, outcomes):
+        return RunData(name=f"{algo}-dense-s{seed}", algo=algo, reward="dense", seed=seed, summary={},
+                       evals={"rooms": outcomes_to_episodes(outcomes, 20)})
+
+    runs = [run("sac", 0, "ssss"), run("sac", 1, "sssc"), run("td3", 0, "sscc"), run("td3", 1, "sccc"), run("ddpg", 0, "sscc")]
+    rows = improvement_rows(_Grid(runs, ["rooms"]), reps=200, seed=0)
+    by = {(r["a"], r["b"]): r for r in rows}
+    assert set(by) == {("sac", "td3"), ("sac", "ddpg"), ("td3", "ddpg")} and all(r["reward"] == "dense" for r in rows)
+    assert by[("sac", "td3")]["p"] == 1.0  # every SAC seed (1.0, 0.75) beats every TD3 seed (0.5, 0.25)
+    assert by[("td3", "ddpg")]["p"] == pytest.approx(0.25)  # 0.5 ties 0.5 (1/2), 0.25 loses: (0.5 + 0) / 2
 
 
 def test_report_from_data_refuses_an_empty_folder(tmp_path, capsys):

@@ -12,10 +12,13 @@ evaluated once at the end):
 2. the budget of every run (one budget for all is the protocol; deviations are listed);
 3. success per config and test map across seeds: mean and IQM with 95 % stratified-bootstrap
    intervals, and over all test maps together (runs x maps score matrix);
-4. probability of improvement P(dense > slam), P(dense > sparse), P(slam > sparse) per algorithm;
+4. probability of improvement P(dense > slam), P(dense > sparse), P(slam > sparse) per algorithm, and
+   P(SAC > TD3), P(SAC > DDPG), P(TD3 > DDPG) per reward (the paper's ordering);
+4b. the paper's per-episode measures (path length, time, steps, jerk) of the successful episodes:
+   per seed the median, then the median and range of those over the seeds;
 5. performance profiles per test map (figure);
 6. learning on the validation map per seed: env steps to 90 % greedy success, the final value and
-   the churn (range and std) of the last 5 evaluations;
+   the churn (range and std) of the last 5 evaluations, and the curves (figure);
 7. paired per-goal tests within each seed (dense vs slam, dense vs sparse, same seed, same goals):
    McNemar's exact test of success, and compare_jerk (Mann-Whitney U, Cliff's delta,
    Hodges-Lehmann ratio) of lin_jerk and ang_jerk over the goals both reached. Families for Holm:
@@ -38,6 +41,10 @@ from zenav.deploy.experiment.seed_data import RunData
 
 PAIRS_POI = (("dense", "slam"), ("dense", "sparse"), ("slam", "sparse"))
 """P(A > B) per algorithm."""
+ALGO_PAIRS_POI = (("sac", "td3"), ("sac", "ddpg"), ("td3", "ddpg"))
+"""P(A > B) per reward: the paper's ordering SAC > TD3 > DDPG."""
+EPISODE_METRICS = ("path_length", "time", "steps", "lin_jerk", "ang_jerk")
+"""The paper's per-episode measures, over the successful episodes."""
 PAIRS_PAIRED = (("dense", "slam"), ("dense", "sparse"))
 """Per-goal paired tests within each seed."""
 JERK_METRICS = ("lin_jerk", "ang_jerk")
@@ -127,7 +134,99 @@ def improvement_rows(grid: _Grid, reps: int, seed: int) -> list[dict[str, Any]]:
                 rows.append({"algo": algo, "a": a, "b": b, "map": task[0] if len(task) == 1 else "all test maps",
                              "seeds_a": len(sx), "seeds_b": len(sy), "p": p["point"], "lo": p["lo"], "hi": p["hi"],
                              "reps": reps})  # fmt: skip
+    for reward in dict.fromkeys(r for _, r in grid.configs):
+        for a, b in ALGO_PAIRS_POI:
+            if (a, reward) not in grid.runs or (b, reward) not in grid.runs:
+                continue
+            for task in ([grid.maps] if len(grid.maps) > 1 else []) + [[m] for m in grid.maps]:
+                x, sx = grid.scores((a, reward), task)
+                y, sy = grid.scores((b, reward), task)
+                if not sx or not sy:
+                    continue
+                p = ss.probability_of_improvement(x, y, reps=reps, seed=seed)
+                rows.append({"reward": reward, "a": a, "b": b, "map": task[0] if len(task) == 1 else "all test maps",
+                             "seeds_a": len(sx), "seeds_b": len(sy), "p": p["point"], "lo": p["lo"], "hi": p["hi"],
+                             "reps": reps})  # fmt: skip
     return rows
+
+
+def _within(row: dict[str, Any]) -> str:
+    """What an improvement row holds fixed: the algorithm (rewards compared) or the reward (algorithms compared)."""
+    return ALGO_LABELS.get(row["algo"], row["algo"]) if row.get("algo") else f"{row['reward']} reward"
+
+
+def _compared(row: dict[str, Any], side: str) -> str:
+    return row[side] if row.get("algo") else ALGO_LABELS.get(row[side], row[side])
+
+
+def episode_rows(grid: _Grid) -> list[dict[str, Any]]:
+    """Per config and test map: the successful episodes' measures, the median per seed, then over the seeds
+    their median, min and max (a seed without a success contributes nothing to that map's row)."""
+    rows = []
+    for config in grid.configs:
+        for m in grid.maps:
+            runs = [r for r in grid.runs[config] if r.evals.get(m)]
+            if not runs:
+                continue
+            row: dict[str, Any] = {"algo": config[0], "reward": config[1], "config": config_label(*config), "map": m,
+                                   "seeds": len(runs), "successes": 0, "episodes": 0}  # fmt: skip
+            per_seed: dict[str, list[float]] = {k: [] for k in EPISODE_METRICS}
+            for r in runs:
+                done = [e for e in r.evals[m] if e["outcome"] == "success"]
+                row["successes"] += len(done)
+                row["episodes"] += len(r.evals[m])
+                for k in EPISODE_METRICS:
+                    values = [float(e[k]) for e in done if np.isfinite(float(e[k]))]
+                    if values:
+                        per_seed[k].append(float(np.median(values)))
+            row["seeds_with_success"] = len(per_seed["steps"])
+            for k, values in per_seed.items():
+                row[f"{k}_median"] = float(np.median(values)) if values else None
+                row[f"{k}_min"] = min(values) if values else None
+                row[f"{k}_max"] = max(values) if values else None
+            rows.append(row)
+    return rows
+
+
+def figure_learning_curves(path: Path, grid: _Grid) -> Path | None:
+    """One panel per algorithm: greedy success on the validation map against env steps, a thin line per
+    seed and the mean over the seeds (at the env steps all of them were evaluated at) per reward."""
+    curves = {c: [r.curve for r in grid.runs[c] if r.curve] for c in grid.configs}
+    algos = [a for a in dict.fromkeys(a for a, _ in grid.configs) if any(curves[(a, r)] for r in REWARD_ORDER if (a, r) in curves)]
+    if not algos:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = {"sparse": "tab:blue", "slam": "tab:orange", "dense": "tab:green"}
+    fig, axes = plt.subplots(1, len(algos), figsize=(4.2 * len(algos), 3.6), sharey=True, squeeze=False)
+    for ax, algo in zip(axes[0], algos):
+        for reward in REWARD_ORDER:
+            runs = curves.get((algo, reward)) or []
+            if not runs:
+                continue
+            color = colors.get(reward)
+            for curve in runs:
+                xs, ys = zip(*sorted(curve))
+                ax.plot(np.array(xs) / 1000, ys, color=color, alpha=0.25, linewidth=0.8)
+            common = sorted(set.intersection(*(set(x for x, _ in c) for c in runs)))
+            if common:
+                mean = [np.mean([dict(c)[x] for c in runs]) for x in common]
+                ax.plot(np.array(common) / 1000, mean, color=color, linewidth=2.0, label=f"{reward} ({len(runs)} seeds)")
+        ax.set_title(ALGO_LABELS.get(algo, algo))
+        ax.set_xlabel("env steps (thousands)")
+        ax.set_ylim(-0.02, 1.02)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left")
+    axes[0][0].set_ylabel("greedy success on validation")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def learning_rows(grid: _Grid, threshold: float, k: int) -> list[dict[str, Any]]:
@@ -259,9 +358,21 @@ def write_seed_report(runs: list[RunData], out: Path, maps: list[str] | None = N
     md += [f"{h2} Probability of improvement", "",
            "P(A > B): the chance that a seed of A beats a seed of B on a map (ties 1/2), averaged over the maps, "
            "with a 95 % bootstrap interval (each config's seeds resampled independently). 0.5 is no difference.", ""]  # fmt: skip
-    md += [md_table(["Algorithm", "Comparison", "Map", "Seeds", "P(A > B) [95% CI]"],
-                    [[ALGO_LABELS.get(r["algo"], r["algo"]), f"P({r['a']} > {r['b']})", r["map"],
+    md += [md_table(["Within", "Comparison", "Map", "Seeds", "P(A > B) [95% CI]"],
+                    [[_within(r), f"P({_compared(r, 'a')} > {_compared(r, 'b')})", r["map"],
                       f"{r['seeds_a']} / {r['seeds_b']}", _ci(r["p"], r["lo"], r["hi"], as_pct=False)] for r in rows]), ""]  # fmt: skip
+
+    tables["seed_episodes"] = rows = episode_rows(grid)
+    md += [f"{h2} Paths of the successful episodes", "",
+           "The paper's per-episode measures over the episodes that reached their goal: per seed the median, then the "
+           "median over the seeds and [min, max] of the per-seed medians. Configs reach different goals, so these "
+           "compare paths only loosely; the paired tests below compare the same goals. Jerk in (m/s³)² and (rad/s³)².", ""]  # fmt: skip
+    md += [md_table(["Config", "Map", "Successes", "Path m", "Time s", "Steps", "Linear jerk", "Angular jerk"],
+                    [[r["config"], r["map"], f"{r['successes']}/{r['episodes']}",
+                      *(("–" if r[f"{k}_median"] is None else
+                         f"{fmt(r[f'{k}_median'], d)} [{fmt(r[f'{k}_min'], d)}, {fmt(r[f'{k}_max'], d)}]")
+                        for k, d in (("path_length", 2), ("time", 1), ("steps", 0), ("lin_jerk", 0), ("ang_jerk", 0)))]
+                     for r in rows]), ""]  # fmt: skip
 
     md += [f"{h2} Performance profiles", "",
            "Per test map, the fraction of a config's seeds whose success rate exceeds τ, with a 95 % "
@@ -276,12 +387,16 @@ def write_seed_report(runs: list[RunData], out: Path, maps: list[str] | None = N
         figures.append(f"figures/{name}")
         md += [f"![performance profile on {m}](figures/{name})", ""]
 
+    curve_figure = figure_learning_curves(out / "figures" / "learning_validation.png", grid)
     tables["seed_learning"] = rows = learning_rows(grid, threshold, churn_k)
     md += [f"{h2} Learning on the validation map", "",
            f"From each run's metrics.jsonl (`eval/success_rate`, greedy success on the learning-curve map): the first "
            f"env step at which it reached {pct(threshold)} ('–': never), the last evaluation, and beside it the churn "
            f"over the last {churn_k} evaluations (min-max and population std): a run whose success swings is only as "
            "good as the checkpoint it happened to stop at.", ""]  # fmt: skip
+    if curve_figure is not None:
+        figures.append("figures/learning_validation.png")
+        md += ["![greedy success on the validation map during training](figures/learning_validation.png)", ""]
     md += [md_table(["Config", "Seed", "Evals", f"Steps to {pct(threshold)}", "Final (step)", f"Last {churn_k}: min-max",
                      "Std"],
                     [[r["config"], str(r["seed"]), str(r["evaluations"]),
