@@ -153,10 +153,8 @@ def test_matches_rliable_when_installed():
     assert ss.iqm(x) == pytest.approx(metrics.aggregate_iqm(x))
     assert ss.mean(x) == pytest.approx(metrics.aggregate_mean(x))
     assert ss.probability_of_improvement(x, y, reps=10)["point"] == pytest.approx(metrics.probability_of_improvement(x, y))
-    try:  # rliable.library needs `arch`, which does not import with every pandas
-        from rliable import library as rly
-    except Exception:  # noqa: BLE001
-        return
+    from rliable import library as rly  # needs `arch`, which imports only with pandas < 3 (the stats extra pins it)
+
     taus = np.linspace(0, 1, 11)
     profiles, _ = rly.create_performance_profile({"x": x}, taus, reps=10)
     assert ss.performance_profile(x, taus, reps=10)["point"] == pytest.approx(profiles["x"])
