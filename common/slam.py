@@ -30,7 +30,7 @@ _SHIFT = 4
 @dataclass
 class SlamConfig:
     resolution: float = 0.1
-    """Cell size in metres (issue: 0.05 to 0.1)."""
+    """Cell size in metres (0.05 to 0.1 is the usual range for a 2D lidar mapper)."""
     log_odds_free: float = -0.4
     """Log-odds added to a cell a beam passes through."""
     log_odds_occupied: float = 0.85
