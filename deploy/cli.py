@@ -153,6 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE.toml", help="settings shared by every config")
     p.add_argument("--transport", choices=["zenoh", "inproc"], default="zenoh")
     p.add_argument("--actors", type=nonnegative_int)
+    p.add_argument("--train-map", dest="train_map", default="train",
+                   help="where every config trains (default train; e.g. procedural:mixed, train-dynamic)")
+    p.add_argument("--eval-maps", dest="eval_maps", type=lambda v: tuple(m.strip() for m in v.split(",") if m.strip()),
+                   default=("sparse", "cluttered", "rooms"),
+                   help="comma-separated test maps, each evaluated once at the end (default sparse,cluttered,rooms); a "
+                        "rerun that names more evaluates the trained configs on those too")
     p.add_argument("--listen", metavar="ENDPOINT",
                    help="the learners' Zenoh endpoint, e.g. tcp/127.0.0.1:7460: a second experiment on the same machine "
                         "(other configs, same --data) needs a port of its own; not part of the results' settings")
@@ -390,7 +396,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         out=Path(args.out), algos=tuple(args.algos), rewards=tuple(args.rewards), seeds=seeds,
         seeds_for=tuple(pairs) + tuple(plan_pairs), data=Path(args.data) if args.data else None,
         profile=args.profile, minutes=args.minutes, steps=args.steps, episodes=args.episodes, config=args.config, transport=args.transport, actors=args.actors,
-        listen=args.listen,
+        listen=args.listen, train_map=args.train_map, eval_maps=tuple(args.eval_maps),
     )
     report = run_experiment(spec)
     print(f"report: {report}")

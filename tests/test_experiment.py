@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import socket
@@ -119,6 +120,25 @@ def test_a_partial_experiment_is_completed_by_a_rerun(experiment, toml, tmp_path
     changed = {path for path in files if after.get(path) != files[path]}
     assert changed == {"runs/ddpg-dense-s1/latest.pt", *(f"eval/{m}/ddpg-dense-s1/episodes.json" for m in EVAL_MAPS),
                        "eval/cluttered/sac-dense-s1/episodes.json", "report/report.md"}  # fmt: skip
+
+
+def test_another_train_map_and_test_maps_added_by_a_rerun(toml, tmp_path) -> None:
+    out = tmp_path / "world"
+    spec = tiny_spec(out, toml, algos=("sac",), rewards=("dense",), seeds=(0,), train_map="procedural:mixed",
+                     eval_maps=("cluttered",))
+    run_experiment(spec)
+    assert json.loads((out / "runs" / "sac-dense-s0" / "config.json").read_text())["map"] == "procedural:mixed"
+    first = (out / "eval" / "cluttered" / "sac-dense-s0" / "episodes.json").stat().st_mtime_ns
+    run_experiment(dataclasses.replace(spec, eval_maps=("cluttered", "cluttered-dynamic")))  # one more test map
+    entry = manifest(out)["configs"]["sac-dense-s0"]
+    assert set(entry["evals"]) == {"cluttered", "cluttered-dynamic"} and entry["attempts"] == 1  # not retrained
+    assert (out / "eval" / "cluttered" / "sac-dense-s0" / "episodes.json").stat().st_mtime_ns == first
+    summary = json.loads((out / "data" / "sac-dense-s0" / "summary.json").read_text())
+    assert summary["train_map"] == "procedural:mixed" and summary["eval_maps"] == ["cluttered", "cluttered-dynamic"]
+    with pytest.raises(ExperimentError, match="train_map"):  # another training world on the same dir
+        run_experiment(dataclasses.replace(spec, train_map="train"))
+    with pytest.raises(ExperimentError, match="no-such-map"):
+        run_experiment(dataclasses.replace(spec, eval_maps=("no-such-map",)))
 
 
 def test_a_config_whose_compact_data_matches_is_not_trained_again(experiment, toml, tmp_path) -> None:

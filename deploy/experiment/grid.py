@@ -1,8 +1,9 @@
 """`zenav experiment`: the paper's grid (§5), algorithms x rewards x seeds: train, evaluate, report.
 
-Every config trains on the `train` map with the same settings (profile, budget, shared TOML),
-its greedy learning curve on `sparse`; each finished checkpoint is then evaluated on the two
-unseen maps (§5.1), and one report covers them all. The layout under `out/`:
+Every config trains on the `train` map (`train_map`: any other map, e.g. `procedural:mixed`) with the
+same settings (profile, budget, shared TOML), its greedy learning curve on `validation`; each finished
+checkpoint is then evaluated once on the unseen test maps (`eval_maps`: sparse, cluttered, rooms by
+default), and one report covers them all. The layout under `out/`:
 
     experiment.json                       the manifest: settings and each config's state (resumable)
     runs/<algo>-<reward>-s<seed>/         training run dirs (latest.pt, metrics.jsonl, final_status.json)
@@ -13,7 +14,7 @@ unseen maps (§5.1), and one report covers them all. The layout under `out/`:
                                           finishes: summary.json, metrics.jsonl.gz, eval-<map>.csv.gz (--data DIR
                                           puts it elsewhere); `zenav report --from-data DIR` rebuilds seeds.md
 
-Decisions: the experiment sets map = train, eval_map = validation, algo, reward, seed, profile, the
+Decisions: the experiment sets map = train_map, eval_map = validation, algo, reward, seed, profile, the
 budget and save_replay = true (checkpoints carry the replay buffer, so resuming or raising the
 budget continues exactly) over whatever the shared TOML says; everything else comes from the TOML. Every
 evaluation uses seed 0 (EVAL_SEED), so all configs see the same goals and lidar noise.
@@ -118,6 +119,11 @@ class ExperimentSpec:
     """zenoh: learner + actor processes (roles/supervisor.py); inproc: one process (roles/inproc_run.py)."""
     actors: int | None = None
     """Actor processes per config (zenoh); None: the TOML's or one per free core."""
+    train_map: str = TRAIN_MAP
+    """Where every config trains (a built-in map, a map file, `procedural:<family>`, an `X-dynamic` map)."""
+    eval_maps: tuple[str, ...] = EVAL_MAPS
+    """The test maps, each evaluated once per final checkpoint. Not one of the settings a rerun must repeat:
+    a rerun that names more maps evaluates the trained configs on the new ones as well."""
     listen: str | None = None
     """The learners' Zenoh endpoint (zenoh transport); None: the TOML's or the default. Not a setting of
     the results: two experiments on one machine (disjoint configs, one data folder) need two ports."""
@@ -154,8 +160,13 @@ class ExperimentSpec:
             raise ExperimentError(f"episodes must be >= 1, got {self.episodes}")
         from zenav.common.maps import load_map
 
-        for map_name in EVAL_MAPS:
-            goals = load_map(map_name).goals
+        if not self.eval_maps:
+            raise ExperimentError("no test maps given (--eval-maps)")
+        for map_name in self.eval_maps:
+            try:
+                goals = load_map(map_name).goals
+            except (ValueError, OSError, KeyError) as err:
+                raise ExperimentError(f"test map {map_name!r}: {err}") from None
             if goals is not None and self.episodes > len(goals):
                 raise ExperimentError(f"map {map_name} ships {len(goals)} goals; asked for {self.episodes} episodes")
         if self.config is not None and not Path(self.config).is_file():
@@ -180,7 +191,7 @@ class ExperimentSpec:
     def settings(self) -> dict[str, Any]:
         """What every config of one experiment dir must share (a rerun with other values is refused)."""
         text = Path(self.config).read_bytes() if self.config else b""
-        return {"profile": self.profile, "minutes": self.minutes, "steps": self.steps, "train_map": TRAIN_MAP,
+        return {"profile": self.profile, "minutes": self.minutes, "steps": self.steps, "train_map": self.train_map,
                 "learning_curve_map": LEARNING_CURVE_MAP,
                 "config": str(self.config) if self.config else None,
                 "config_sha256": hashlib.sha256(text).hexdigest() if self.config else None}  # fmt: skip
@@ -316,7 +327,7 @@ def run_config(spec: ExperimentSpec, key: ConfigKey, run_dir: Path, minutes: flo
 
     cfg = load_run_config(
         spec.config, name=f"zenav-{key.name}", algo=key.algo, reward=key.reward, profile=spec.profile, seed=key.seed,
-        map=TRAIN_MAP, eval_map=LEARNING_CURVE_MAP, steps=spec.steps, minutes=minutes, run_dir=str(run_dir),
+        map=spec.train_map, eval_map=LEARNING_CURVE_MAP, steps=spec.steps, minutes=minutes, run_dir=str(run_dir),
         actors=spec.actors, listen=spec.listen, table1=True,  # at the small profile too: the grid compares the algorithms as Table 1 has them
     )
     # the replay buffer goes into every checkpoint: a resumed or extended config learns on as if never stopped
@@ -431,7 +442,7 @@ def evaluate_config(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) ->
 
     out = Path(spec.out)
     entry = manifest.entry(key)
-    for map_name in EVAL_MAPS:
+    for map_name in spec.eval_maps:
         if _eval_is_current(out, entry, map_name, spec.episodes):
             continue
         rel = f"eval/{map_name}/{key.name}"
@@ -456,11 +467,12 @@ def write_config_data(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) 
 
     out = Path(spec.out)
     entry = manifest.entry(key)
-    episodes = {m: load_eval_dir(out / entry["evals"][m]["dir"]).episodes for m in EVAL_MAPS if m in entry["evals"]}
+    maps = [m for m in spec.eval_maps if m in entry["evals"]] + [m for m in entry["evals"] if m not in spec.eval_maps]
+    episodes = {m: load_eval_dir(out / entry["evals"][m]["dir"]).episodes for m in maps}
     summary = {
         "name": key.name, "algo": key.algo, "reward": key.reward, "seed": key.seed, "profile": spec.profile,
-        "budget": {"steps": spec.steps, "minutes": spec.minutes}, "train_map": TRAIN_MAP,
-        "learning_curve_map": LEARNING_CURVE_MAP, "eval_seed": EVAL_SEED, "eval_maps": list(EVAL_MAPS),
+        "budget": {"steps": spec.steps, "minutes": spec.minutes}, "train_map": spec.train_map,
+        "learning_curve_map": LEARNING_CURVE_MAP, "eval_seed": EVAL_SEED, "eval_maps": maps,
         "config_sha256": manifest.data["settings"].get("config_sha256"),
         **{k: entry.get(k) for k in ("env_steps", "updates", "policy_version", "stop_reason", "trained_s", "attempts",
                                      "budget_raised_from")},
@@ -472,13 +484,13 @@ def write_config_data(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) 
 # ---------------------------------------------------------------------------------------- report
 
 
-def seed_aggregate(manifest: Manifest, keys: list[ConfigKey]) -> list[dict[str, Any]]:
+def seed_aggregate(manifest: Manifest, keys: list[ConfigKey], maps: tuple[str, ...] = EVAL_MAPS) -> list[dict[str, Any]]:
     """Per (map, algo, reward): success rate over the training seeds (mean, std, min, max) and pooled."""
     from zenav.common.metrics import wilson_interval
     from zenav.deploy.experiment import paper_numbers
 
     rows = []
-    for map_name in EVAL_MAPS:
+    for map_name in maps:
         for algo, reward in dict.fromkeys((k.algo, k.reward) for k in keys):
             evals = [manifest.entry(k)["evals"][map_name] for k in keys
                      if (k.algo, k.reward) == (algo, reward) and map_name in manifest.entry(k)["evals"]]  # fmt: skip
@@ -517,7 +529,7 @@ def _seed_section(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]
 
     budget = " and ".join(([f"{spec.steps:,} env steps"] if spec.steps else []) + ([f"{spec.minutes:g} min"] if spec.minutes else []))
     md = ["## Experiment: success rate across training seeds", "",
-          f"Profile `{spec.profile}`, budget {budget} per config on `{TRAIN_MAP}`, transport `{spec.transport}`, "
+          f"Profile `{spec.profile}`, budget {budget} per config on `{spec.train_map}`, transport `{spec.transport}`, "
           f"{spec.episodes} evaluation episodes per map (eval seed {EVAL_SEED}), training seeds "
           f"{_seeds_text(spec)}. The sections above show each seed's checkpoint as its own "
           "config (`[<algo>-<reward>-s<seed>]` when a config has several seeds); here the seeds are aggregated: mean "
@@ -539,12 +551,12 @@ def write_experiment_report(spec: ExperimentSpec, manifest: Manifest, keys: list
     from zenav.deploy.experiment.report import write_report
 
     out = Path(spec.out)
-    eval_dirs = [out / manifest.entry(k)["evals"][m]["dir"] for m in EVAL_MAPS for k in keys if m in manifest.entry(k)["evals"]]
+    eval_dirs = [out / manifest.entry(k)["evals"][m]["dir"] for m in spec.eval_maps for k in keys if m in manifest.entry(k)["evals"]]
     train_dirs = [out / manifest.entry(k)["run_dir"] for k in keys
                   if (out / manifest.entry(k)["run_dir"] / "metrics.jsonl").is_file()]  # fmt: skip
     report_dir = out / "report"
     report = write_report(eval_dirs, report_dir, train_dirs)
-    rows = seed_aggregate(manifest, keys)
+    rows = seed_aggregate(manifest, keys, spec.eval_maps)
     with report.open("a") as fh:
         fh.write("\n".join(_seed_section(spec, rows)) + "\n")
     (report_dir / "seed_aggregate.json").write_text(json.dumps(rows, indent=1))
@@ -553,17 +565,17 @@ def write_experiment_report(spec: ExperimentSpec, manifest: Manifest, keys: list
         writer.writeheader()
         writer.writerows(rows)
     lines = write_data_report(spec.data_dir, report_dir, heading="##",
-                              runs={k.name for k in keys if manifest.entry(k)["evals"]})  # fmt: skip
+                              runs={k.name for k in keys if manifest.entry(k)["evals"]}, maps=spec.eval_maps)  # fmt: skip
     with report.open("a") as fh:
         fh.write("\n" + "\n".join(lines) + "\n")
     return report
 
 
 def write_data_report(data_dir: Path, out: Path, heading: str = "#", runs: set[str] | None = None,
-                      reps: int | None = None) -> list[str]:
+                      reps: int | None = None, maps: tuple[str, ...] = EVAL_MAPS) -> list[str]:
     """The across-seeds report (experiment/seed_report.py) from a compact data folder alone: out/seeds.md etc.
 
-    `runs`: only these run folders (default: all); the test maps are EVAL_MAPS' order, then any other.
+    `runs`: only these run folders (default: all); the test maps in `maps`' order, then any other.
     """
     from zenav.deploy.experiment import seed_stats
     from zenav.deploy.experiment.seed_data import load_data, load_maps
@@ -571,14 +583,14 @@ def write_data_report(data_dir: Path, out: Path, heading: str = "#", runs: set[s
 
     data = [r for r in load_data(data_dir) if runs is None or r.name in runs]
     seen = list(dict.fromkeys(m for r in data for m in r.evals))
-    maps = [m for m in EVAL_MAPS if m in seen] + [m for m in seen if m not in EVAL_MAPS]
-    return write_seed_report(data, out, maps, load_maps(data_dir), reps=reps or seed_stats.DEFAULT_REPS, heading=heading)
+    order = [m for m in maps if m in seen] + [m for m in seen if m not in maps]
+    return write_seed_report(data, out, order, load_maps(data_dir), reps=reps or seed_stats.DEFAULT_REPS, heading=heading)
 
 
-def _report_inputs(manifest: Manifest, keys: list[ConfigKey]) -> list[Any]:
+def _report_inputs(manifest: Manifest, keys: list[ConfigKey], maps: tuple[str, ...] = EVAL_MAPS) -> list[Any]:
     """What the report is made of; an unchanged list means the report on disk is current."""
     return [[k.name, m, e["evals"][m]["dir"], e["evals"][m].get("written"), e["evals"][m]["episodes"]]
-            for k in keys for e in [manifest.entry(k)] for m in EVAL_MAPS if m in e["evals"]]  # fmt: skip
+            for k in keys for e in [manifest.entry(k)] for m in maps if m in e["evals"]]  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------ the driver
@@ -588,8 +600,8 @@ def _say(message: str) -> None:
     print(f"{time.strftime('%H:%M:%S')} {message}", flush=True)
 
 
-def _rates_text(entry: dict[str, Any]) -> str:
-    return ", ".join(f"{m} {_pct(entry['evals'][m]['success_rate'])}" if m in entry["evals"] else f"{m} –" for m in EVAL_MAPS)
+def _rates_text(entry: dict[str, Any], maps: tuple[str, ...] = EVAL_MAPS) -> str:
+    return ", ".join(f"{m} {_pct(entry['evals'][m]['success_rate'])}" if m in entry["evals"] else f"{m} –" for m in maps)
 
 
 def _summary_table(spec: ExperimentSpec, manifest: Manifest, keys: list[ConfigKey], rows: list[dict[str, Any]]) -> None:
@@ -599,20 +611,20 @@ def _summary_table(spec: ExperimentSpec, manifest: Manifest, keys: list[ConfigKe
     from zenav.deploy.experiment.report_inputs import config_label
 
     table = Table(title=f"zenav experiment {spec.out}: success rate on the unseen maps ({spec.episodes} episodes each)")
-    for column in ("Config", "Seed", "State", "Steps", "Train s", *EVAL_MAPS):
+    for column in ("Config", "Seed", "State", "Steps", "Train s", *spec.eval_maps):
         table.add_column(column, justify="left" if column in ("Config", "State") else "right")
     for k in keys:
         e = manifest.entry(k)
         state = e["state"] if not e.get("error") else f"{e['state']}: {e['error'][:60]}"
         table.add_row(config_label(k.algo, k.reward), str(k.seed), state, f"{e.get('env_steps') or 0:,}",
                       f"{e.get('trained_s', 0):.0f}",
-                      *[_pct(e["evals"][m]["success_rate"]) if m in e["evals"] else "–" for m in EVAL_MAPS])  # fmt: skip
+                      *[_pct(e["evals"][m]["success_rate"]) if m in e["evals"] else "–" for m in spec.eval_maps])  # fmt: skip
     if any(len(spec.seeds_of(k.algo, k.reward)) > 1 for k in keys):
         by_config = {(r["algo"], r["reward"], r["map"]): r for r in rows}
         table.add_section()
         for algo, reward in dict.fromkeys((k.algo, k.reward) for k in keys):
             cells = []
-            for m in EVAL_MAPS:
+            for m in spec.eval_maps:
                 r = by_config.get((algo, reward, m))
                 std = "" if r is None or r["std"] is None else f"±{100 * r['std']:.1f}"
                 cells.append("–" if r is None else f"{100 * r['mean']:.1f}{std}%")
@@ -622,7 +634,8 @@ def _summary_table(spec: ExperimentSpec, manifest: Manifest, keys: list[ConfigKe
 
 def _data_is_complete(spec: ExperimentSpec, manifest: Manifest, key: ConfigKey) -> bool:
     """A config finished elsewhere (another machine or a lost experiment dir): its compact data folder
-    holds every test map's evaluation and was written under this experiment's settings."""
+    holds every test map's evaluation and was written under this experiment's settings. Asked only for
+    configs this dir's manifest has never started: a manifest that knows the config decides itself."""
     path = spec.data_dir / key.name / "summary.json"
     if not path.is_file():
         return False
@@ -632,10 +645,10 @@ def _data_is_complete(spec: ExperimentSpec, manifest: Manifest, key: ConfigKey) 
         return False
     evals = summary.get("evals") or {}
     return (summary.get("profile") == spec.profile and summary.get("budget") == {"steps": spec.steps, "minutes": spec.minutes}
-            and summary.get("train_map") == TRAIN_MAP and summary.get("learning_curve_map") == LEARNING_CURVE_MAP
+            and summary.get("train_map") == spec.train_map and summary.get("learning_curve_map") == LEARNING_CURVE_MAP
             and summary.get("config_sha256") == manifest.data["settings"].get("config_sha256")
-            and all(evals.get(m, {}).get("episodes") == spec.episodes for m in EVAL_MAPS)
-            and all((spec.data_dir / key.name / f"eval-{m}.csv.gz").is_file() for m in EVAL_MAPS))  # fmt: skip
+            and all(evals.get(m, {}).get("episodes") == spec.episodes for m in spec.eval_maps)
+            and all((spec.data_dir / key.name / f"eval-{m}.csv.gz").is_file() for m in spec.eval_maps))  # fmt: skip
 
 
 def _save_data(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest, tag: str) -> None:
@@ -654,20 +667,21 @@ def run_experiment(spec: ExperimentSpec) -> Path:
     run_config(spec, keys[0], spec.out / "runs" / keys[0].name, spec.minutes)  # the shared TOML's errors, before any work
     from zenav.deploy.experiment.seed_data import write_maps
 
-    write_maps(spec.data_dir, list(EVAL_MAPS))  # the test maps' difficulty, for the report (once)
+    write_maps(spec.data_dir, list(spec.eval_maps))  # the test maps' difficulty, for the report (once)
     started = time.monotonic()
     from_data: set[ConfigKey] = set()
     for index, key in enumerate(keys, 1):
         entry = manifest.entry(key)
         tag = f"[{index}/{len(keys)}] {key.name}"
-        if entry["state"] != "trained" and _data_is_complete(spec, manifest, key):
+        # a config this dir never started (a fresh dir on another machine) whose committed data is complete
+        if entry["state"] == "pending" and not entry["attempts"] and _data_is_complete(spec, manifest, key):
             _say(f"{tag}: done already, its compact data in {spec.data_dir / key.name} matches this experiment's settings")
             from_data.add(key)
             continue
         todo_train = not (entry["state"] == "trained" and (spec.out / entry["run_dir"] / "latest.pt").is_file())
-        if not todo_train and all(_eval_is_current(spec.out, entry, m, spec.episodes) for m in EVAL_MAPS):
+        if not todo_train and all(_eval_is_current(spec.out, entry, m, spec.episodes) for m in spec.eval_maps):
             _save_data(spec, key, manifest, tag)  # a data folder lost or from before this code: (re)written
-            _say(f"{tag}: done already ({_rates_text(entry)})")
+            _say(f"{tag}: done already ({_rates_text(entry, spec.eval_maps)})")
             continue
         t0 = time.monotonic()
         if todo_train:
@@ -691,8 +705,8 @@ def run_experiment(spec: ExperimentSpec) -> Path:
             manifest.save()
         _save_data(spec, key, manifest, tag)
         _say(f"{tag}: finished in {time.monotonic() - t0:.0f} s (eval {time.monotonic() - t_eval:.0f} s), "
-             f"{entry.get('env_steps') or 0:,} env steps; success {_rates_text(entry)}")  # fmt: skip
-    inputs = _report_inputs(manifest, keys)
+             f"{entry.get('env_steps') or 0:,} env steps; success {_rates_text(entry, spec.eval_maps)}")  # fmt: skip
+    inputs = _report_inputs(manifest, keys, spec.eval_maps)
     if not inputs and from_data:  # nothing trained here: the data folder holds every result (zenav report --from-data)
         _say(f"experiment {spec.out}: all {len(keys)} configs are done in {spec.data_dir}; "
              f"zenav report --from-data {spec.data_dir} --out DIR builds their report")
@@ -707,8 +721,9 @@ def run_experiment(spec: ExperimentSpec) -> Path:
         manifest.data["report"] = {"inputs": inputs, "path": "report/report.md",
                                    "written": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}  # fmt: skip
         manifest.save()
-    _summary_table(spec, manifest, keys, seed_aggregate(manifest, keys))
-    failed = [k.name for k in keys if k not in from_data and manifest.entry(k)["state"] != "trained" or set(manifest.entry(k)["evals"]) != set(EVAL_MAPS)]
+    _summary_table(spec, manifest, keys, seed_aggregate(manifest, keys, spec.eval_maps))
+    failed = [k.name for k in keys if k not in from_data and (manifest.entry(k)["state"] != "trained"
+                                                               or not set(spec.eval_maps) <= set(manifest.entry(k)["evals"]))]
     _say(f"experiment {spec.out}: {len(keys) - len(failed)}/{len(keys)} configs trained and evaluated in "
          f"{time.monotonic() - started:.0f} s" + (f"; failed: {', '.join(failed)}" if failed else "") + f"; report {report}")
     return report
