@@ -159,6 +159,9 @@ def build_parser() -> argparse.ArgumentParser:
                    default=("sparse", "cluttered", "rooms"),
                    help="comma-separated test maps, each evaluated once at the end (default sparse,cluttered,rooms); a "
                         "rerun that names more evaluates the trained configs on those too")
+    p.add_argument("--eval-env", dest="eval_env", action="append", type=key_values, default=[], metavar="KEY=VALUE",
+                   help="every test-map evaluation with this env setting instead of the checkpoint's (repeatable), e.g. "
+                        "accel_limits=true; a rerun with other values redoes the evaluations only")
     p.add_argument("--listen", metavar="ENDPOINT",
                    help="the learners' Zenoh endpoint, e.g. tcp/127.0.0.1:7460: a second experiment on the same machine "
                         "(other configs, same --data) needs a port of its own; not part of the results' settings")
@@ -382,6 +385,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
+    from zenav.actors.evaluate import parse_env_overrides
     from zenav.deploy.experiment.grid import ExperimentError, ExperimentSpec, load_seed_plan, parse_seeds, run_experiment
 
     plan_default, plan_pairs = load_seed_plan(args.seed_plan) if args.seed_plan else (None, ())
@@ -397,6 +401,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         seeds_for=tuple(pairs) + tuple(plan_pairs), data=Path(args.data) if args.data else None,
         profile=args.profile, minutes=args.minutes, steps=args.steps, episodes=args.episodes, config=args.config, transport=args.transport, actors=args.actors,
         listen=args.listen, train_map=args.train_map, eval_maps=tuple(args.eval_maps),
+        eval_env=tuple(sorted(parse_env_overrides(args.eval_env).items())),
     )
     report = run_experiment(spec)
     print(f"report: {report}")

@@ -135,6 +135,12 @@ def test_another_train_map_and_test_maps_added_by_a_rerun(toml, tmp_path) -> Non
     assert (out / "eval" / "cluttered" / "sac-dense-s0" / "episodes.json").stat().st_mtime_ns == first
     summary = json.loads((out / "data" / "sac-dense-s0" / "summary.json").read_text())
     assert summary["train_map"] == "procedural:mixed" and summary["eval_maps"] == ["cluttered", "cluttered-dynamic"]
+    # every evaluation again with the robot's acceleration limits: evaluations redone, training not
+    run_experiment(dataclasses.replace(spec, eval_maps=("cluttered",), eval_env=(("accel_limits", True),)))
+    entry = manifest(out)["configs"]["sac-dense-s0"]
+    assert entry["evals"]["cluttered"]["env_overrides"] == {"accel_limits": True} and entry["attempts"] == 1
+    meta = json.loads((out / "eval" / "cluttered" / "sac-dense-s0" / "meta.json").read_text())
+    assert "accel_limits" in json.dumps(meta)
     with pytest.raises(ExperimentError, match="train_map"):  # another training world on the same dir
         run_experiment(dataclasses.replace(spec, train_map="train"))
     with pytest.raises(ExperimentError, match="no-such-map"):

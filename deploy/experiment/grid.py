@@ -124,6 +124,10 @@ class ExperimentSpec:
     eval_maps: tuple[str, ...] = EVAL_MAPS
     """The test maps, each evaluated once per final checkpoint. Not one of the settings a rerun must repeat:
     a rerun that names more maps evaluates the trained configs on the new ones as well."""
+    eval_env: tuple[tuple[str, Any], ...] = ()
+    """Env settings every test-map evaluation uses instead of the checkpoint's (`zenav eval --env`), e.g.
+    (("accel_limits", True),): every policy driven with the robot's acceleration limits. Recorded with each
+    evaluation; a rerun with other values redoes the evaluations, not the training."""
     listen: str | None = None
     """The learners' Zenoh endpoint (zenoh transport); None: the TOML's or the default. Not a setting of
     the results: two experiments on one machine (disjoint configs, one data folder) need two ports."""
@@ -423,11 +427,14 @@ def train_config(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) -> bo
     return True
 
 
-def _eval_is_current(out: Path, entry: dict[str, Any], map_name: str, episodes: int) -> bool:
+def _eval_is_current(out: Path, entry: dict[str, Any], map_name: str, episodes: int,
+                     eval_env: dict[str, Any] | None = None) -> bool:
     from zenav.deploy.experiment.report_inputs import ReportError, load_eval_dir
 
     record = entry["evals"].get(map_name)
     if not record or record.get("episodes") != episodes or record.get("policy_version") != entry.get("policy_version"):
+        return False
+    if (record.get("env_overrides") or {}) != (eval_env or {}):
         return False
     try:
         load_eval_dir(out / record["dir"])
@@ -442,16 +449,19 @@ def evaluate_config(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) ->
 
     out = Path(spec.out)
     entry = manifest.entry(key)
+    overrides = dict(spec.eval_env)
     for map_name in spec.eval_maps:
-        if _eval_is_current(out, entry, map_name, spec.episodes):
+        if _eval_is_current(out, entry, map_name, spec.episodes, overrides):
             continue
         rel = f"eval/{map_name}/{key.name}"
-        summary = evaluate(out / entry["checkpoint"], map_name, spec.episodes, out / rel, seed=EVAL_SEED)
+        summary = evaluate(out / entry["checkpoint"], map_name, spec.episodes, out / rel, seed=EVAL_SEED,
+                           env_overrides=overrides or None)
         rates = summary["rates"]
         entry["evals"][map_name] = {
             "dir": rel, "episodes": summary["episodes"], "policy_version": entry["policy_version"],
             "success_rate": rates["success"], "collision_rate": rates["collision"], "timeout_rate": rates["timeout"],
             "wall_s": round(summary["wall_s"], 3), "written": round(time.time(), 3),
+            **({"env_overrides": overrides} if overrides else {}),
         }  # fmt: skip
         manifest.save()
 
@@ -647,7 +657,8 @@ def _data_is_complete(spec: ExperimentSpec, manifest: Manifest, key: ConfigKey) 
     return (summary.get("profile") == spec.profile and summary.get("budget") == {"steps": spec.steps, "minutes": spec.minutes}
             and summary.get("train_map") == spec.train_map and summary.get("learning_curve_map") == LEARNING_CURVE_MAP
             and summary.get("config_sha256") == manifest.data["settings"].get("config_sha256")
-            and all(evals.get(m, {}).get("episodes") == spec.episodes for m in spec.eval_maps)
+            and all(evals.get(m, {}).get("episodes") == spec.episodes
+                    and (evals.get(m, {}).get("env_overrides") or {}) == dict(spec.eval_env) for m in spec.eval_maps)
             and all((spec.data_dir / key.name / f"eval-{m}.csv.gz").is_file() for m in spec.eval_maps))  # fmt: skip
 
 
@@ -679,7 +690,7 @@ def run_experiment(spec: ExperimentSpec) -> Path:
             from_data.add(key)
             continue
         todo_train = not (entry["state"] == "trained" and (spec.out / entry["run_dir"] / "latest.pt").is_file())
-        if not todo_train and all(_eval_is_current(spec.out, entry, m, spec.episodes) for m in spec.eval_maps):
+        if not todo_train and all(_eval_is_current(spec.out, entry, m, spec.episodes, dict(spec.eval_env)) for m in spec.eval_maps):
             _save_data(spec, key, manifest, tag)  # a data folder lost or from before this code: (re)written
             _say(f"{tag}: done already ({_rates_text(entry, spec.eval_maps)})")
             continue
