@@ -132,7 +132,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--from-data", dest="from_data", metavar="DATA_DIR",
                    help="rebuild the across-seeds report (seeds.md, its tables and figures) from an experiment's compact "
                         "data folder alone (<algo>-<reward>-s<seed>/summary.json, metrics.jsonl.gz, eval-<map>.csv.gz)")
-    p.add_argument("--reps", type=positive_int, default=None, help="--from-data: bootstrap resamples (default 2000)")
+    p.add_argument("--worlds", action="append", type=key_values, default=[], metavar="LABEL=DATA_DIR",
+                   help="compare one config trained in several worlds, one experiment data folder each (repeatable; "
+                        "the first is the reference): worlds.md, world_*.csv/.json, figures/worlds.png")
+    p.add_argument("--config", dest="world_config", default="sac-dense", metavar="ALGO-REWARD",
+                   help="--worlds: the config compared (default sac-dense)")
+    p.add_argument("--reps", type=positive_int, default=None, help="--from-data, --worlds: bootstrap resamples (default 2000)")
 
     p = sub.add_parser("experiment", help="the paper's grid: 3 algorithms x 3 rewards, train, evaluate, report")
     p.add_argument("--out", required=True, help="experiment directory (resumable)")
@@ -359,6 +364,23 @@ def cmd_report(args: argparse.Namespace) -> int:
 
     from zenav.deploy.experiment.report import ReportError
 
+    if args.worlds:
+        from zenav.deploy.experiment import seed_stats
+        from zenav.deploy.experiment.seed_data import DataError
+        from zenav.deploy.experiment.world_report import write_world_report
+
+        if args.dirs or args.from_data:
+            raise ConfigError("give --worlds LABEL=DATA_DIR... alone, without --from-data or RUN_OR_EVAL_DIR")
+        algo, _, reward = args.world_config.partition("-")
+        if not reward:
+            raise ConfigError(f"--config expects ALGO-REWARD such as sac-dense, got {args.world_config!r}")
+        try:
+            write_world_report([(label, Path(folder)) for label, folder in args.worlds], Path(args.out), algo, reward,
+                               reps=args.reps or seed_stats.DEFAULT_REPS)
+        except DataError as err:
+            raise ConfigError(str(err)) from None
+        print(f"report: {Path(args.out) / 'worlds.md'}")
+        return 0
     if args.from_data:
         from zenav.deploy.experiment.grid import write_data_report
         from zenav.deploy.experiment.seed_data import DataError

@@ -176,6 +176,43 @@ def test_algorithms_are_compared_within_each_reward():
     assert by[("td3", "ddpg")]["p"] == pytest.approx(0.25)  # 0.5 ties 0.5 (1/2), 0.25 loses: (0.5 + 0) / 2
 
 
+def _world_data(folder: Path, train_map: str, outcomes: dict[int, str], finals: dict[int, float]) -> None:
+    from zenav.deploy.experiment.seed_data import write_run_data
+
+    for seed, text in outcomes.items():
+        episodes = outcomes_to_episodes(text, 20)
+        summary = {"name": f"sac-dense-s{seed}", "algo": "sac", "reward": "dense", "seed": seed, "train_map": train_map,
+                   "evals": {"cluttered": {"episodes": len(text), "env_overrides": {"accel_limits": True}}}}
+        metrics = folder / f"m{seed}.jsonl"
+        folder.mkdir(parents=True, exist_ok=True)
+        metrics.write_text(json.dumps({"step": 1000, "eval/success_rate": 0.1}) + "\n"
+                           + json.dumps({"step": 2000, "eval/success_rate": finals[seed]}) + "\n")
+        write_run_data(folder, f"sac-dense-s{seed}", summary, {"cluttered": episodes}, metrics)
+        metrics.unlink()
+
+
+def test_training_worlds_compared_from_their_data_folders(tmp_path, capsys):
+    _world_data(tmp_path / "train", "train", {0: "sscc", 1: "sctt"}, {0: 0.5, 1: 0.25})
+    _world_data(tmp_path / "proc", "procedural:mixed", {0: "ssss", 1: "sssc", 2: "ssct"}, {0: 1.0, 1: 0.75, 2: 0.5})
+    out = tmp_path / "worlds"
+    assert main(["report", "--worlds", f"train={tmp_path / 'train'}", "--worlds", f"procedural={tmp_path / 'proc'}",
+                 "--out", str(out), "--reps", "200"]) == 0
+    rows = {r["world"]: r for r in json.loads((out / "world_success.json").read_text())}
+    assert rows["train"]["per_seed"] == [0.5, 0.25] and rows["train"]["mean"] == pytest.approx(0.375)
+    assert rows["train"]["collision"] == pytest.approx((0.5 + 0.25) / 2) and rows["train"]["timeout"] == pytest.approx(0.25)
+    assert rows["procedural"]["mean"] == pytest.approx(0.75) and rows["procedural"]["train_map"] == "procedural:mixed"
+    assert '{"accel_limits": true}' in rows["train"]["eval_env"]
+    poi = json.loads((out / "world_improvement.json").read_text())
+    # procedural seeds 1.0, 0.75, 0.5 against train's 0.5, 0.25: 5 wins and one tie (0.5 = 0.5) of 6 pairs
+    assert len(poi) == 1 and poi[0]["p"] == pytest.approx(5.5 / 6)
+    validation = {r["world"]: r for r in json.loads((out / "world_validation.json").read_text())}
+    assert validation["procedural"]["per_seed"] == [1.0, 0.75, 0.5] and validation["procedural"]["mean"] == pytest.approx(0.75)
+    text = (out / "worlds.md").read_text()
+    assert "| procedural | cluttered | 3 | 75.00% [" in text and (out / "figures" / "worlds.png").is_file()
+    assert main(["report", "--worlds", f"x={tmp_path / 'nothing'}", "--out", str(out)]) == 2
+    assert "not a directory" in capsys.readouterr().err
+
+
 def test_report_from_data_refuses_an_empty_folder(tmp_path, capsys):
     (tmp_path / "d").mkdir()
     assert main(["report", "--from-data", str(tmp_path / "d"), "--out", str(tmp_path / "r")]) == 2

@@ -1,0 +1,177 @@
+"""Training worlds compared: one config (SAC-Dense by default) trained in several worlds, each world an
+experiment data folder (experiment/seed_data.py), evaluated on the same test maps.
+
+`zenav report --worlds train=DATA_A --worlds procedural=DATA_B ... --out DIR` writes DIR/worlds.md,
+`world_success.csv/.json`, `world_validation.csv/.json`, `world_improvement.csv/.json` and
+`figures/worlds.png`, from the data folders alone:
+
+1. per world and test map: the success rate across seeds (mean with a 95 % bootstrap interval over the
+   seeds, and each seed's value), the collision and timeout rates, and the median linear and angular
+   jerk of the successful episodes (per seed the median, then the median over the seeds);
+2. per world: the final greedy success on the validation map (the last learning-curve evaluation);
+3. per test map: P(world > the first world) (probability of improvement over the seeds).
+
+The first world is the reference. What each world was (its train map, the env settings of its
+evaluations) is read from the runs' summaries and printed in the table, so a folder evaluated with
+other settings shows it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from zenav.deploy.experiment import seed_stats as ss
+from zenav.deploy.experiment.report_format import fmt, jsonable, md_table, pct, write_table
+from zenav.deploy.experiment.report_inputs import config_label
+from zenav.deploy.experiment.seed_data import DataError, RunData, load_data
+
+
+def _rate(episodes: list[dict[str, Any]], outcome: str) -> float:
+    return sum(e["outcome"] == outcome for e in episodes) / len(episodes)
+
+
+def _median_of_seed_medians(runs: list[RunData], map_name: str, key: str) -> float | None:
+    medians = []
+    for r in runs:
+        values = [float(e[key]) for e in r.evals[map_name] if e["outcome"] == "success" and np.isfinite(float(e[key]))]
+        if values:
+            medians.append(float(np.median(values)))
+    return float(np.median(medians)) if medians else None
+
+
+def _world_of(runs: list[RunData]) -> dict[str, Any]:
+    train_maps = sorted({str(r.summary.get("train_map")) for r in runs})
+    overrides = sorted({json.dumps(e.get("env_overrides") or {}, sort_keys=True)
+                        for r in runs for e in (r.summary.get("evals") or {}).values()})  # fmt: skip
+    return {"train_map": ", ".join(train_maps), "eval_env": ", ".join(o for o in overrides) or "{}"}
+
+
+def load_worlds(worlds: list[tuple[str, Path]], algo: str, reward: str) -> dict[str, list[RunData]]:
+    """label -> the runs of (algo, reward) in that world's data folder; DataError if one holds none."""
+    out: dict[str, list[RunData]] = {}
+    for label, folder in worlds:
+        if label in out:
+            raise DataError(f"world {label!r} is named twice")
+        runs = sorted((r for r in load_data(folder) if (r.algo, r.reward) == (algo, reward)), key=lambda r: r.seed)
+        if not runs:
+            raise DataError(f"{folder}: holds no {algo}-{reward} run")
+        out[label] = runs
+    return out
+
+
+def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "sac", reward: str = "dense",
+                       reps: int = ss.DEFAULT_REPS, seed: int = 0) -> list[str]:
+    """Write out/worlds.md, its tables and figure; return the markdown lines."""
+    out = Path(out)
+    by_world = load_worlds(worlds, algo, reward)
+    labels = list(by_world)
+    maps = list(dict.fromkeys(m for runs in by_world.values() for r in runs for m in r.evals))
+    success, validation, improvement = [], [], []
+    for label, runs in by_world.items():
+        world = _world_of(runs)
+        for m in maps:
+            done = [r for r in runs if r.evals.get(m)]
+            if not done:
+                continue
+            scores = np.array([[ss.success_rate(r.evals[m])] for r in done])
+            interval = ss.mean_interval(scores, reps=reps, seed=seed)
+            success.append({"world": label, **world, "map": m, "seeds": len(done), "seed_list": [r.seed for r in done],
+                            "per_seed": scores[:, 0].tolist(), "mean": interval["point"], "lo": interval["lo"],
+                            "hi": interval["hi"],
+                            "collision": float(np.mean([_rate(r.evals[m], "collision") for r in done])),
+                            "timeout": float(np.mean([_rate(r.evals[m], "timeout") for r in done])),
+                            "lin_jerk_median": _median_of_seed_medians(done, m, "lin_jerk"),
+                            "ang_jerk_median": _median_of_seed_medians(done, m, "ang_jerk")})  # fmt: skip
+        finals = [sorted(r.curve)[-1][1] for r in runs if r.curve]
+        if finals:
+            interval = ss.mean_interval(np.array([[v] for v in finals]), reps=reps, seed=seed)
+            validation.append({"world": label, **world, "seeds": len(finals), "per_seed": finals, "mean": interval["point"],
+                               "lo": interval["lo"], "hi": interval["hi"],
+                               "steps_to_90": [ss.steps_to_threshold(r.curve, 0.9) for r in runs if r.curve]})  # fmt: skip
+    reference = labels[0]
+    for label in labels[1:]:
+        for m in maps:
+            x = np.array([[ss.success_rate(r.evals[m])] for r in by_world[label] if r.evals.get(m)])
+            y = np.array([[ss.success_rate(r.evals[m])] for r in by_world[reference] if r.evals.get(m)])
+            if len(x) and len(y):
+                p = ss.probability_of_improvement(x, y, reps=reps, seed=seed)
+                improvement.append({"a": label, "b": reference, "map": m, "seeds_a": len(x), "seeds_b": len(y),
+                                    "p": p["point"], "lo": p["lo"], "hi": p["hi"]})  # fmt: skip
+
+    name = config_label(algo, reward)
+    md = [f"# {name} trained in different worlds", "",
+          f"Each world is one experiment data folder: {name} trained with the same settings and budget, evaluated "
+          f"greedily on the same test maps (64 goals each). Success: mean over the seeds with a 95 % bootstrap interval "
+          f"({reps} resamples over the seeds). Jerk: the median over the seeds of each seed's median over its successful "
+          "episodes, in (m/s³)² and (rad/s³)². Rebuilt from the data folders alone with `zenav report --worlds LABEL=DIR ...`.", ""]  # fmt: skip
+    md += ["## The worlds", "",
+           md_table(["World", "Trained on", "Evaluated with", "Seeds", "Data"],
+                    [[label, _world_of(runs)["train_map"], _world_of(runs)["eval_env"], str(len(runs)), f"`{folder}`"]
+                     for (label, folder), runs in zip(worlds, by_world.values())]), ""]  # fmt: skip
+    md += ["## Success on the test maps", "",
+           md_table(["World", "Map", "Seeds", "Success [95% CI]", "Per seed", "Collision", "Timeout", "Linear jerk",
+                     "Angular jerk"],
+                    [[r["world"], r["map"], str(r["seeds"]), f"{pct(r['mean'])} [{pct(r['lo'])}, {pct(r['hi'])}]",
+                      ", ".join(f"s{s} {pct(v)}" for s, v in zip(r["seed_list"], r["per_seed"])), pct(r["collision"]),
+                      pct(r["timeout"]), fmt(r["lin_jerk_median"], 0), fmt(r["ang_jerk_median"], 0)] for r in success]), ""]  # fmt: skip
+    md += ["## The validation map (the last learning-curve evaluation)", "",
+           md_table(["World", "Seeds", "Final success [95% CI]", "Per seed", "Seeds reaching 90 %"],
+                    [[r["world"], str(r["seeds"]), f"{pct(r['mean'])} [{pct(r['lo'])}, {pct(r['hi'])}]",
+                      ", ".join(pct(v) for v in r["per_seed"]), f"{sum(s is not None for s in r['steps_to_90'])}/{r['seeds']}"]
+                     for r in validation]), ""]  # fmt: skip
+    if improvement:
+        md += [f"## Against `{reference}`", "",
+               "P(A > B): the chance that a seed of A beats a seed of B on the map (ties 1/2), with a 95 % bootstrap "
+               "interval; 0.5 is no difference.", "",
+               md_table(["Map", "Comparison", "Seeds", "P(A > B) [95% CI]"],
+                        [[r["map"], f"P({r['a']} > {r['b']})", f"{r['seeds_a']} / {r['seeds_b']}",
+                          f"{fmt(r['p'])} [{fmt(r['lo'])}, {fmt(r['hi'])}]"] for r in improvement]), ""]  # fmt: skip
+    figure = _figure(out / "figures" / "worlds.png", success, labels, maps)
+    md += [f"![success per test map and training world]({figure.relative_to(out)})", ""]
+    tables = {"world_success": success, "world_validation": validation, "world_improvement": improvement}
+    for table, rows in tables.items():
+        write_table(out, table, rows)
+    md += [f"Tables: {', '.join(f'`{t}.csv`' for t in tables)} (and .json) beside this file.", ""]
+    (out / "worlds.json").write_text(json.dumps(jsonable({"worlds": [[label, str(f)] for label, f in worlds], "maps": maps,
+                                                           "reps": reps, "seed": seed, **tables}), indent=1, allow_nan=False))  # fmt: skip
+    (out / "worlds.md").write_text("\n".join(md) + "\n")
+    return md
+
+
+def _figure(path: Path, rows: list[dict[str, Any]], labels: list[str], maps: list[str]) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.3 * len(maps) * len(labels) / 2 + 2), 3.8))
+    width = 0.8 / max(1, len(labels))
+    by = {(r["world"], r["map"]): r for r in rows}
+    for i, label in enumerate(labels):
+        xs, ys, lo, hi = [], [], [], []
+        for j, m in enumerate(maps):
+            r = by.get((label, m))
+            if r is None:
+                continue
+            xs.append(j + (i - (len(labels) - 1) / 2) * width)
+            ys.append(r["mean"])
+            lo.append(r["mean"] - r["lo"])
+            hi.append(r["hi"] - r["mean"])
+        ax.bar(xs, ys, width=width, yerr=[lo, hi], capsize=3, label=label)
+    ax.set_xticks(range(len(maps)), maps, rotation=15)
+    ax.set_ylabel("greedy success (mean over seeds)")
+    ax.set_ylim(0, 1.05)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+__all__ = ["write_world_report", "load_worlds"]
