@@ -142,6 +142,10 @@ def test_compact_data_then_report_from_data_alone(tmp_path):
     assert len(ang) == 6 and all(r["hl_ratio"] < 1 and r["p_holm"] is not None for r in ang)  # wobble 0.1 vs 0.3
     assert all("t" not in r and "welch" not in json.dumps(r).lower() for r in jerk)
 
+    summary = {r["config"]: r for r in json.loads((report_dir / "seed_summary.json").read_text())}
+    assert summary["SAC-Dense"]["seeds"] == 4 and summary["SAC-Dense"]["sparse_mean"] == pytest.approx(0.78125)
+    assert summary["SAC-Dense"]["validation_final"] == 1.0 and summary["SAC-SLAM"]["validation_final"] == pytest.approx(0.6)
+    assert summary["SAC-SLAM"]["rooms_mean"] == pytest.approx(0.125) and "## Summary" in text
     paths = json.loads((report_dir / "seed_episodes.json").read_text())
     dense = next(r for r in paths if r["config"] == "SAC-Dense" and r["map"] == "sparse")
     # steps 20 + goal % 5 over each seed's successes: medians 21.5, 21.5, 21.5 (goals 0-7, 0-5, 0-3) and 21 (0-6)

@@ -119,6 +119,25 @@ def success_rows(grid: _Grid, reps: int, seed: int) -> list[dict[str, Any]]:
     return rows
 
 
+def summary_rows(grid: _Grid, reps: int, seed: int) -> list[dict[str, Any]]:
+    """One row per config: seeds, mean final validation success, per test map mean [CI], IQM over all maps [CI]."""
+    rows = []
+    for config in grid.configs:
+        runs = grid.runs[config]
+        finals = [sorted(r.curve)[-1][1] for r in runs if r.curve]
+        row: dict[str, Any] = {"algo": config[0], "reward": config[1], "config": config_label(*config), "seeds": len(runs),
+                               "validation_final": float(np.mean(finals)) if finals else None}  # fmt: skip
+        for m in grid.maps:
+            scores, seeds = grid.scores(config, [m])
+            interval = ss.mean_interval(scores, reps=reps, seed=seed) if seeds else {"point": None, "lo": None, "hi": None}
+            row.update({f"{m}_mean": interval["point"], f"{m}_lo": interval["lo"], f"{m}_hi": interval["hi"]})
+        scores, seeds = grid.scores(config, grid.maps)
+        interval = ss.iqm_interval(scores, reps=reps, seed=seed) if seeds else {"point": None, "lo": None, "hi": None}
+        row.update({"all_iqm": interval["point"], "all_lo": interval["lo"], "all_hi": interval["hi"]})
+        rows.append(row)
+    return rows
+
+
 def improvement_rows(grid: _Grid, reps: int, seed: int) -> list[dict[str, Any]]:
     rows = []
     for algo in dict.fromkeys(a for a, _ in grid.configs):
@@ -320,6 +339,17 @@ def write_seed_report(runs: list[RunData], out: Path, maps: list[str] | None = N
           "Rebuilt from the compact data alone (`zenav report --from-data DATA --out DIR`). Every interval is a "
           f"95 % percentile bootstrap with {reps} resamples (seed {seed}); runs are the unit of the across-seed "
           "statistics, goals the unit of the paired tests within a seed.", ""]  # fmt: skip
+
+    tables["seed_summary"] = rows = summary_rows(grid, reps, seed)
+    md += [f"{h2} Summary", "",
+           "Per config: training seeds, the final greedy success on the validation map (mean over seeds; the map every "
+           "in-training decision used), and the mean success on each test map with its 95 % stratified-bootstrap "
+           "interval over the seeds; the last column is the IQM over all test maps and seeds. The sections below hold "
+           "the details.", ""]  # fmt: skip
+    md += [md_table(["Config", "Seeds", "Validation (final)", *grid.maps, "IQM, all test maps"],
+                    [[r["config"], str(r["seeds"]), pct(r["validation_final"]),
+                      *(_ci(r[f"{m}_mean"], r[f"{m}_lo"], r[f"{m}_hi"]) for m in grid.maps),
+                      _ci(r["all_iqm"], r["all_lo"], r["all_hi"])] for r in rows]), ""]  # fmt: skip
 
     tables["seed_maps"] = rows = map_rows(grid.maps, difficulty or {})
     md += [f"{h2} Test maps", "", "Difficulty from the geometry alone (`common/map_stats.map_difficulty`): the share of goals "
