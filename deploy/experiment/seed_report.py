@@ -139,33 +139,24 @@ def summary_rows(grid: _Grid, reps: int, seed: int) -> list[dict[str, Any]]:
 
 
 def improvement_rows(grid: _Grid, reps: int, seed: int) -> list[dict[str, Any]]:
+    """P(A > B) per map and over all test maps: rewards within each algorithm, then algorithms within each reward."""
+    pairs = [({"algo": algo}, (algo, a), (algo, b), a, b) for algo in dict.fromkeys(a for a, _ in grid.configs)
+             for a, b in PAIRS_POI]
+    pairs += [({"reward": reward}, (a, reward), (b, reward), a, b) for reward in dict.fromkeys(r for _, r in grid.configs)
+              for a, b in ALGO_PAIRS_POI]  # fmt: skip
     rows = []
-    for algo in dict.fromkeys(a for a, _ in grid.configs):
-        for a, b in PAIRS_POI:
-            if (algo, a) not in grid.runs or (algo, b) not in grid.runs:
+    for within, config_a, config_b, a, b in pairs:
+        if config_a not in grid.runs or config_b not in grid.runs:
+            continue
+        for task in ([grid.maps] if len(grid.maps) > 1 else []) + [[m] for m in grid.maps]:
+            x, sx = grid.scores(config_a, task)
+            y, sy = grid.scores(config_b, task)
+            if not sx or not sy:
                 continue
-            for task in ([grid.maps] if len(grid.maps) > 1 else []) + [[m] for m in grid.maps]:
-                x, sx = grid.scores((algo, a), task)
-                y, sy = grid.scores((algo, b), task)
-                if not sx or not sy:
-                    continue
-                p = ss.probability_of_improvement(x, y, reps=reps, seed=seed)
-                rows.append({"algo": algo, "a": a, "b": b, "map": task[0] if len(task) == 1 else "all test maps",
-                             "seeds_a": len(sx), "seeds_b": len(sy), "p": p["point"], "lo": p["lo"], "hi": p["hi"],
-                             "reps": reps})  # fmt: skip
-    for reward in dict.fromkeys(r for _, r in grid.configs):
-        for a, b in ALGO_PAIRS_POI:
-            if (a, reward) not in grid.runs or (b, reward) not in grid.runs:
-                continue
-            for task in ([grid.maps] if len(grid.maps) > 1 else []) + [[m] for m in grid.maps]:
-                x, sx = grid.scores((a, reward), task)
-                y, sy = grid.scores((b, reward), task)
-                if not sx or not sy:
-                    continue
-                p = ss.probability_of_improvement(x, y, reps=reps, seed=seed)
-                rows.append({"reward": reward, "a": a, "b": b, "map": task[0] if len(task) == 1 else "all test maps",
-                             "seeds_a": len(sx), "seeds_b": len(sy), "p": p["point"], "lo": p["lo"], "hi": p["hi"],
-                             "reps": reps})  # fmt: skip
+            p = ss.probability_of_improvement(x, y, reps=reps, seed=seed)
+            rows.append({**within, "a": a, "b": b, "map": task[0] if len(task) == 1 else "all test maps",
+                         "seeds_a": len(sx), "seeds_b": len(sy), "p": p["point"], "lo": p["lo"], "hi": p["hi"],
+                         "reps": reps})  # fmt: skip
     return rows
 
 
@@ -214,11 +205,10 @@ def figure_learning_curves(path: Path, grid: _Grid) -> Path | None:
     algos = [a for a in dict.fromkeys(a for a, _ in grid.configs) if any(curves[(a, r)] for r in REWARD_ORDER if (a, r) in curves)]
     if not algos:
         return None
-    import matplotlib
+    from zenav.deploy.experiment.report_figures import _plt as pyplot
+    from zenav.deploy.experiment.report_figures import _save as save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     colors = {"sparse": "tab:blue", "slam": "tab:orange", "dense": "tab:green"}
     fig, axes = plt.subplots(1, len(algos), figsize=(4.2 * len(algos), 3.6), sharey=True, squeeze=False)
     for ax, algo in zip(axes[0], algos):
@@ -240,11 +230,9 @@ def figure_learning_curves(path: Path, grid: _Grid) -> Path | None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="upper left")
     axes[0][0].set_ylabel("greedy success on validation")
-    fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 

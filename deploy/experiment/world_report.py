@@ -143,12 +143,10 @@ def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "s
 
 
 def _figure(path: Path, rows: list[dict[str, Any]], labels: list[str], maps: list[str]) -> Path:
-    import matplotlib
+    from zenav.deploy.experiment.report_figures import _plt as pyplot
+    from zenav.deploy.experiment.report_figures import _save as save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.3 * len(maps) * len(labels) / 2 + 2), 3.8))
+    fig, ax = pyplot().subplots(figsize=(max(6.0, 1.3 * len(maps) * len(labels) / 2 + 2), 3.8))
     width = 0.8 / max(1, len(labels))
     by = {(r["world"], r["map"]): r for r in rows}
     for i, label in enumerate(labels):
@@ -167,10 +165,8 @@ def _figure(path: Path, rows: list[dict[str, Any]], labels: list[str], maps: lis
     ax.set_ylim(0, 1.05)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
