@@ -69,7 +69,10 @@ def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "s
     out = Path(out)
     by_world = load_worlds(worlds, algo, reward)
     labels = list(by_world)
-    maps = list(dict.fromkeys(m for runs in by_world.values() for r in runs for m in r.evals))
+    # the test maps in the order the experiments listed them (summary.json's eval_maps), then any other
+    listed = [m for runs in by_world.values() for r in runs for m in (r.summary.get("eval_maps") or [])]
+    maps = list(dict.fromkeys([*listed, *(m for runs in by_world.values() for r in runs for m in r.evals)]))
+    maps = [m for m in maps if any(m in r.evals for runs in by_world.values() for r in runs)]
     success, validation, improvement = [], [], []
     for label, runs in by_world.items():
         world = _world_of(runs)
