@@ -137,3 +137,26 @@ def test_export_of_something_that_is_not_a_checkpoint_is_a_clear_error(tmp_path,
     (tmp_path / "latest.pt").write_bytes(b"not a checkpoint")
     assert main(["export", "--checkpoint", str(tmp_path), "--out", str(tmp_path / "out")]) == 2
     assert "not a readable checkpoint" in capsys.readouterr().err
+
+
+def test_the_downloadable_policy_gives_its_committed_evaluation(tmp_path):
+    """docs/results/policies/sac-dense: policy.pt evaluated again on `sparse` drives to the same outcomes
+    as its committed episodes.csv (goal by goal; one flip is allowed for float differences between CPUs),
+    and the ONNX file acts like the torch actor."""
+    import csv
+
+    from zenav.actors.evaluate import evaluate, load_policy
+
+    folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "policies" / "sac-dense"
+    with (folder / "eval" / "sparse" / "episodes.csv").open() as fh:
+        committed = [row["outcome"] for row in csv.DictReader(fh)]
+    summary = evaluate(folder / "policy.pt", "sparse", len(committed), tmp_path / "sparse", seed=0)
+    with (tmp_path / "sparse" / "episodes.csv").open() as fh:
+        again = [row["outcome"] for row in csv.DictReader(fh)]
+    assert len(again) == len(committed) == 64
+    assert sum(a != b for a, b in zip(again, committed)) <= 1
+    assert abs(summary["counts"]["success"] - committed.count("success")) <= 1
+    policy, _ = load_policy(folder / "policy.pt")
+    obs = observations(2000, seed=5)
+    onnx_actions = ExportedPolicy.load(folder).act(obs)
+    assert np.abs(onnx_actions - policy.act(obs, "greedy", np.random.default_rng(0))).max() <= 1e-5

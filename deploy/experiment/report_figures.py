@@ -143,7 +143,7 @@ def figure_trajectories(path: Path, results: list[EvalResult], map_name: str) ->
     for ax in list(axes.flat)[len(results):]:
         ax.axis("off")
     fig.suptitle(f"Trajectories on '{map_label(map_name)}'" + ("" if nav_map is not None else " (map not drawn)")
-                 + "  green: success, red: collision, orange: timeout", fontsize=9)  # fmt: skip
+                 + ("\n" if columns == 1 else "  ") + "green: success, red: collision, orange: timeout", fontsize=9)  # fmt: skip
     _save(fig, path)
     return note
 
