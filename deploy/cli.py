@@ -426,7 +426,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         eval_env=tuple(sorted(parse_env_overrides(args.eval_env).items())),
     )
     report = run_experiment(spec)
-    print(f"report: {report}")
+    print(f"{'data (zenav report --from-data builds its report)' if report.is_dir() else 'report'}: {report}")
     return 0
 
 

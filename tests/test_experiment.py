@@ -140,7 +140,9 @@ def test_another_train_map_and_test_maps_added_by_a_rerun(toml, tmp_path) -> Non
     entry = manifest(out)["configs"]["sac-dense-s0"]
     assert entry["evals"]["cluttered"]["env_overrides"] == {"accel_limits": True} and entry["attempts"] == 1
     meta = json.loads((out / "eval" / "cluttered" / "sac-dense-s0" / "meta.json").read_text())
-    assert "accel_limits" in json.dumps(meta)
+    assert meta["env_overrides"] == {"accel_limits": True}
+    with pytest.raises(ExperimentError, match="--eval-env"):
+        run_experiment(dataclasses.replace(spec, eval_env=(("no_such_setting", 1),)))
     with pytest.raises(ExperimentError, match="train_map"):  # another training world on the same dir
         run_experiment(dataclasses.replace(spec, train_map="train"))
     with pytest.raises(ExperimentError, match="no-such-map"):

@@ -140,7 +140,8 @@ def test_export_of_something_that_is_not_a_checkpoint_is_a_clear_error(tmp_path,
 
 
 def test_the_downloadable_policy_gives_its_committed_evaluation(tmp_path):
-    """docs/results/policies/sac-dense: policy.pt evaluated again on `sparse` drives to the same outcomes
+    """docs/results/policies/sac-dense: policy.pt evaluated again on `rooms` (64.1%: the test map that tells
+    policies apart best) drives to the same outcomes
     as its committed episodes.csv (goal by goal; one flip is allowed for float differences between CPUs),
     and the ONNX file acts like the torch actor."""
     import csv
@@ -148,10 +149,10 @@ def test_the_downloadable_policy_gives_its_committed_evaluation(tmp_path):
     from zenav.actors.evaluate import evaluate, load_policy
 
     folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "policies" / "sac-dense"
-    with (folder / "eval" / "sparse" / "episodes.csv").open() as fh:
+    with (folder / "eval" / "rooms" / "episodes.csv").open() as fh:
         committed = [row["outcome"] for row in csv.DictReader(fh)]
-    summary = evaluate(folder / "policy.pt", "sparse", len(committed), tmp_path / "sparse", seed=0)
-    with (tmp_path / "sparse" / "episodes.csv").open() as fh:
+    summary = evaluate(folder / "policy.pt", "rooms", len(committed), tmp_path / "rooms", seed=0)
+    with (tmp_path / "rooms" / "episodes.csv").open() as fh:
         again = [row["outcome"] for row in csv.DictReader(fh)]
     assert len(again) == len(committed) == 64
     assert sum(a != b for a, b in zip(again, committed)) <= 1

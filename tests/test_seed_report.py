@@ -164,6 +164,18 @@ def test_compact_data_then_report_from_data_alone(tmp_path):
     assert len(load_data(data)) == 7
 
 
+def test_the_mean_learning_curve_of_seeds_evaluated_at_other_steps():
+    from zenav.deploy.experiment.seed_report import mean_curve
+
+    a = [(10_112, 0.0), (20_224, 0.5), (80_000, 1.0)]
+    b = [(10_240, 0.2), (20_480, 0.4), (80_000, 0.6)]
+    steps, mean = mean_curve([a, b], points=3)
+    assert steps.tolist() == [10_240, 45_120, 80_000]
+    # a at 10 240: 0.5 * 128 / 10 112; b there 0.2; both at 80 000: (1.0 + 0.6) / 2
+    assert mean[0] == pytest.approx((0.5 * 128 / 10_112 + 0.2) / 2) and mean[-1] == pytest.approx(0.8)
+    assert [len(x) for x in mean_curve([[(1, 0.0), (2, 1.0)], [(3, 0.0), (4, 1.0)]])] == [0, 0]  # no overlap
+
+
 def test_algorithms_are_compared_within_each_reward():
     from zenav.deploy.experiment.seed_data import RunData
     from zenav.deploy.experiment.seed_report import _Grid, improvement_rows
@@ -205,14 +217,15 @@ def test_training_worlds_compared_from_their_data_folders(tmp_path, capsys):
     assert rows["train"]["per_seed"] == [0.5, 0.25] and rows["train"]["mean"] == pytest.approx(0.375)
     assert rows["train"]["collision"] == pytest.approx((0.5 + 0.25) / 2) and rows["train"]["timeout"] == pytest.approx(0.25)
     assert rows["procedural"]["mean"] == pytest.approx(0.75) and rows["procedural"]["train_map"] == "procedural:mixed"
-    assert '{"accel_limits": true}' in rows["train"]["eval_env"]
+    assert rows["train"]["eval_env"] == '{"accel_limits": true}' and rows["train"]["episodes"] == [4]
     poi = json.loads((out / "world_improvement.json").read_text())
     # procedural seeds 1.0, 0.75, 0.5 against train's 0.5, 0.25: 5 wins and one tie (0.5 = 0.5) of 6 pairs
     assert len(poi) == 1 and poi[0]["p"] == pytest.approx(5.5 / 6)
     validation = {r["world"]: r for r in json.loads((out / "world_validation.json").read_text())}
     assert validation["procedural"]["per_seed"] == [1.0, 0.75, 0.5] and validation["procedural"]["mean"] == pytest.approx(0.75)
     text = (out / "worlds.md").read_text()
-    assert "| procedural | cluttered | 3 | 75.00% [" in text and (out / "figures" / "worlds.png").is_file()
+    assert '| procedural | cluttered | {"accel_limits": true} | 4 | 3 | 75.00% [' in text
+    assert (out / "figures" / "worlds.png").is_file() and "| procedural | procedural:mixed |" in text
     assert main(["report", "--worlds", f"x={tmp_path / 'nothing'}", "--out", str(out)]) == 2
     assert "not a directory" in capsys.readouterr().err
 

@@ -166,6 +166,15 @@ class ExperimentSpec:
 
         if not self.eval_maps:
             raise ExperimentError("no test maps given (--eval-maps)")
+        if len(set(self.eval_maps)) != len(self.eval_maps):
+            raise ExperimentError(f"a test map is named twice: {', '.join(self.eval_maps)}")
+        if self.eval_env:
+            from zenav.actors.evaluate import EvalError, eval_env_config
+
+            try:
+                eval_env_config({"env": {}}, self.eval_maps[0], dict(self.eval_env))
+            except EvalError as err:
+                raise ExperimentError(f"--eval-env: {err}") from None
         for map_name in self.eval_maps:
             try:
                 goals = load_map(map_name).goals
@@ -477,7 +486,11 @@ def write_config_data(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) 
 
     out = Path(spec.out)
     entry = manifest.entry(key)
-    maps = [m for m in spec.eval_maps if m in entry["evals"]] + [m for m in entry["evals"] if m not in spec.eval_maps]
+    # only evaluations made with this experiment's evaluation settings: a map evaluated earlier under other
+    # --eval-env values (and not named again) stays out of the data rather than mixing two settings
+    current = dict(spec.eval_env)
+    maps = [m for m in spec.eval_maps if m in entry["evals"]]
+    maps += [m for m in entry["evals"] if m not in spec.eval_maps and (entry["evals"][m].get("env_overrides") or {}) == current]
     episodes = {m: load_eval_dir(out / entry["evals"][m]["dir"]).episodes for m in maps}
     summary = {
         "name": key.name, "algo": key.algo, "reward": key.reward, "seed": key.seed, "profile": spec.profile,
@@ -486,7 +499,7 @@ def write_config_data(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) 
         "config_sha256": manifest.data["settings"].get("config_sha256"),
         **{k: entry.get(k) for k in ("env_steps", "updates", "policy_version", "stop_reason", "trained_s", "attempts",
                                      "budget_raised_from")},
-        "evals": {m: {k: v for k, v in e.items() if k not in ("dir", "written", "wall_s")} for m, e in entry["evals"].items()},
+        "evals": {m: {k: v for k, v in entry["evals"][m].items() if k not in ("dir", "written", "wall_s")} for m in maps},
     }  # fmt: skip
     return write_run_data(spec.data_dir, key.name, summary, episodes, out / entry["run_dir"] / "metrics.jsonl")
 
@@ -556,8 +569,10 @@ def _seed_section(spec: ExperimentSpec, rows: list[dict[str, Any]]) -> list[str]
     return md + lines + [""]
 
 
-def write_experiment_report(spec: ExperimentSpec, manifest: Manifest, keys: list[ConfigKey]) -> Path:
-    """experiment/report.py: write_report over every evaluation, then the across-seeds section and tables."""
+def write_experiment_report(spec: ExperimentSpec, manifest: Manifest, keys: list[ConfigKey],
+                            from_data: set[ConfigKey] | frozenset[ConfigKey] = frozenset()) -> Path:
+    """experiment/report.py: write_report over every evaluation, then the across-seeds section and tables
+    (that one also over `from_data`, the configs done in the data folder before this dir existed)."""
     from zenav.deploy.experiment.report import write_report
 
     out = Path(spec.out)
@@ -574,8 +589,8 @@ def write_experiment_report(spec: ExperimentSpec, manifest: Manifest, keys: list
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["map"])
         writer.writeheader()
         writer.writerows(rows)
-    lines = write_data_report(spec.data_dir, report_dir, heading="##",
-                              runs={k.name for k in keys if manifest.entry(k)["evals"]}, maps=spec.eval_maps)  # fmt: skip
+    lines = write_data_report(spec.data_dir, report_dir, heading="##", maps=spec.eval_maps,
+                              runs={k.name for k in keys if manifest.entry(k)["evals"]} | {k.name for k in from_data})  # fmt: skip  # fmt: skip
     with report.open("a") as fh:
         fh.write("\n" + "\n".join(lines) + "\n")
     return report
@@ -726,9 +741,10 @@ def run_experiment(spec: ExperimentSpec) -> Path:
         failed = [f"{k.name}: {manifest.entry(k).get('error')}" for k in keys]
         raise ExperimentError("no config was trained and evaluated: " + "; ".join(failed))
     report = spec.out / "report" / "report.md"
+    inputs += [[k.name, "data", (spec.data_dir / k.name / "summary.json").stat().st_mtime_ns] for k in sorted(from_data)]
     recorded = manifest.data.get("report") or {}
     if recorded.get("inputs") != inputs or not report.is_file():
-        report = write_experiment_report(spec, manifest, keys)
+        report = write_experiment_report(spec, manifest, keys, from_data)
         manifest.data["report"] = {"inputs": inputs, "path": "report/report.md",
                                    "written": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}  # fmt: skip
         manifest.save()

@@ -198,6 +198,23 @@ def episode_rows(grid: _Grid) -> list[dict[str, Any]]:
     return rows
 
 
+def mean_curve(curves: list[list[tuple[float, float]]], points: int = 50) -> tuple[np.ndarray, np.ndarray]:
+    """The mean of several (step, value) curves on one grid of steps where all of them were evaluated.
+
+    Distributed runs evaluate at slightly different env steps (10 112 in one seed, 10 240 in another),
+    so each curve is linearly interpolated onto `points` steps from the latest first step to the earliest
+    last step; (empty, empty) when those do not overlap."""
+    curves = [sorted(c) for c in curves if c]
+    if not curves:
+        return np.array([]), np.array([])
+    lo, hi = max(c[0][0] for c in curves), min(c[-1][0] for c in curves)
+    if hi < lo:
+        return np.array([]), np.array([])
+    steps = np.linspace(lo, hi, points) if hi > lo else np.array([lo])
+    values = [np.interp(steps, [x for x, _ in c], [y for _, y in c]) for c in curves]
+    return steps, np.mean(values, axis=0)
+
+
 def figure_learning_curves(path: Path, grid: _Grid) -> Path | None:
     """One panel per algorithm: greedy success on the validation map against env steps, a thin line per
     seed and the mean over the seeds (at the env steps all of them were evaluated at) per reward."""
@@ -220,10 +237,9 @@ def figure_learning_curves(path: Path, grid: _Grid) -> Path | None:
             for curve in runs:
                 xs, ys = zip(*sorted(curve))
                 ax.plot(np.array(xs) / 1000, ys, color=color, alpha=0.25, linewidth=0.8)
-            common = sorted(set.intersection(*(set(x for x, _ in c) for c in runs)))
-            if common:
-                mean = [np.mean([dict(c)[x] for c in runs]) for x in common]
-                ax.plot(np.array(common) / 1000, mean, color=color, linewidth=2.0, label=f"{reward} ({len(runs)} seeds)")
+            grid_steps, mean = mean_curve(runs)
+            if len(grid_steps):
+                ax.plot(grid_steps / 1000, mean, color=color, linewidth=2.0, label=f"{reward} ({len(runs)} seeds)")
         ax.set_title(ALGO_LABELS.get(algo, algo))
         ax.set_xlabel("env steps (thousands)")
         ax.set_ylim(-0.02, 1.02)

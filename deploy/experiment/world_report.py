@@ -43,11 +43,22 @@ def _median_of_seed_medians(runs: list[RunData], map_name: str, key: str) -> flo
     return float(np.median(medians)) if medians else None
 
 
+def _joined(values: Any) -> str:
+    return ", ".join(sorted({str(v) for v in values})) or "–"
+
+
 def _world_of(runs: list[RunData]) -> dict[str, Any]:
-    train_maps = sorted({str(r.summary.get("train_map")) for r in runs})
-    overrides = sorted({json.dumps(e.get("env_overrides") or {}, sort_keys=True)
-                        for r in runs for e in (r.summary.get("evals") or {}).values()})  # fmt: skip
-    return {"train_map": ", ".join(train_maps), "eval_env": ", ".join(o for o in overrides) or "{}"}
+    """What a world's runs were: train map, budget, profile and shared-config hash (joined where they differ)."""
+    return {"train_map": _joined(r.summary.get("train_map") for r in runs),
+            "budget": _joined(json.dumps(r.summary.get("budget"), sort_keys=True) for r in runs),
+            "profile": _joined(r.summary.get("profile") for r in runs),
+            "config_sha256": _joined(str(r.summary.get("config_sha256"))[:12] for r in runs)}  # fmt: skip
+
+
+def _eval_env(runs: list[RunData], map_name: str) -> str:
+    """The env settings the map's evaluations used instead of training's ({} for none)."""
+    return _joined(json.dumps(((r.summary.get("evals") or {}).get(map_name) or {}).get("env_overrides") or {}, sort_keys=True)
+                   for r in runs)
 
 
 def load_worlds(worlds: list[tuple[str, Path]], algo: str, reward: str) -> dict[str, list[RunData]]:
@@ -82,7 +93,8 @@ def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "s
                 continue
             scores = np.array([[ss.success_rate(r.evals[m])] for r in done])
             interval = ss.mean_interval(scores, reps=reps, seed=seed)
-            success.append({"world": label, **world, "map": m, "seeds": len(done), "seed_list": [r.seed for r in done],
+            success.append({"world": label, "train_map": world["train_map"], "eval_env": _eval_env(done, m), "map": m,
+                            "episodes": sorted({len(r.evals[m]) for r in done}), "seeds": len(done), "seed_list": [r.seed for r in done],
                             "per_seed": scores[:, 0].tolist(), "mean": interval["point"], "lo": interval["lo"],
                             "hi": interval["hi"],
                             "collision": float(np.mean([_rate(r.evals[m], "collision") for r in done])),
@@ -92,7 +104,7 @@ def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "s
         finals = [sorted(r.curve)[-1][1] for r in runs if r.curve]
         if finals:
             interval = ss.mean_interval(np.array([[v] for v in finals]), reps=reps, seed=seed)
-            validation.append({"world": label, **world, "seeds": len(finals), "per_seed": finals, "mean": interval["point"],
+            validation.append({"world": label, "train_map": world["train_map"], "seeds": len(finals), "per_seed": finals, "mean": interval["point"],
                                "lo": interval["lo"], "hi": interval["hi"],
                                "steps_to_90": [ss.steps_to_threshold(r.curve, 0.9) for r in runs if r.curve]})  # fmt: skip
     reference = labels[0]
@@ -107,18 +119,19 @@ def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "s
 
     name = config_label(algo, reward)
     md = [f"# {name} trained in different worlds", "",
-          f"Each world is one experiment data folder: {name} trained with the same settings and budget, evaluated "
-          f"greedily on the same test maps (64 goals each). Success: mean over the seeds with a 95 % bootstrap interval "
+          f"Each world is one experiment data folder: {name} trained there, evaluated greedily on the test maps (the "
+          "table of worlds gives each one's budget, profile and shared-config hash, so a difference shows). Success: mean over the seeds with a 95 % bootstrap interval "
           f"({reps} resamples over the seeds). Jerk: the median over the seeds of each seed's median over its successful "
           "episodes, in (m/s³)² and (rad/s³)². Rebuilt from the data folders alone with `zenav report --worlds LABEL=DIR ...`.", ""]  # fmt: skip
     md += ["## The worlds", "",
-           md_table(["World", "Trained on", "Evaluated with", "Seeds", "Data"],
-                    [[label, _world_of(runs)["train_map"], _world_of(runs)["eval_env"], str(len(runs)), f"`{folder}`"]
-                     for (label, folder), runs in zip(worlds, by_world.values())]), ""]  # fmt: skip
+           md_table(["World", "Trained on", "Budget", "Profile", "Config sha256", "Seeds", "Data"],
+                    [[label, w["train_map"], w["budget"], w["profile"], w["config_sha256"], str(len(runs)), f"`{folder}`"]
+                     for (label, folder), runs in zip(worlds, by_world.values()) for w in [_world_of(runs)]]), ""]  # fmt: skip
     md += ["## Success on the test maps", "",
-           md_table(["World", "Map", "Seeds", "Success [95% CI]", "Per seed", "Collision", "Timeout", "Linear jerk",
-                     "Angular jerk"],
-                    [[r["world"], r["map"], str(r["seeds"]), f"{pct(r['mean'])} [{pct(r['lo'])}, {pct(r['hi'])}]",
+           md_table(["World", "Map", "Evaluated with", "Episodes", "Seeds", "Success [95% CI]", "Per seed", "Collision",
+                     "Timeout", "Linear jerk", "Angular jerk"],
+                    [[r["world"], r["map"], r["eval_env"], "/".join(map(str, r["episodes"])), str(r["seeds"]),
+                      f"{pct(r['mean'])} [{pct(r['lo'])}, {pct(r['hi'])}]",
                       ", ".join(f"s{s} {pct(v)}" for s, v in zip(r["seed_list"], r["per_seed"])), pct(r["collision"]),
                       pct(r["timeout"]), fmt(r["lin_jerk_median"], 0), fmt(r["ang_jerk_median"], 0)] for r in success]), ""]  # fmt: skip
     md += ["## The validation map (the last learning-curve evaluation)", "",
