@@ -590,7 +590,7 @@ def write_experiment_report(spec: ExperimentSpec, manifest: Manifest, keys: list
         writer.writeheader()
         writer.writerows(rows)
     lines = write_data_report(spec.data_dir, report_dir, heading="##", maps=spec.eval_maps,
-                              runs={k.name for k in keys if manifest.entry(k)["evals"]} | {k.name for k in from_data})  # fmt: skip  # fmt: skip
+                              runs={k.name for k in keys if manifest.entry(k)["evals"]} | {k.name for k in from_data})  # fmt: skip
     with report.open("a") as fh:
         fh.write("\n" + "\n".join(lines) + "\n")
     return report

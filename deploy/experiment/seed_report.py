@@ -119,21 +119,27 @@ def success_rows(grid: _Grid, reps: int, seed: int) -> list[dict[str, Any]]:
     return rows
 
 
-def summary_rows(grid: _Grid, reps: int, seed: int) -> list[dict[str, Any]]:
-    """One row per config: seeds, mean final validation success, per test map mean [CI], IQM over all maps [CI]."""
+def final_value(curve: list[tuple[float, float]]) -> tuple[float, float]:
+    """(step, value) of a curve's last evaluation."""
+    return max(curve)
+
+
+def summary_rows(grid: _Grid, success: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per config: seeds, mean final validation success, and from `success` (success_rows) each test
+    map's mean [CI] and the IQM [CI] over all test maps."""
+    by = {(r["algo"], r["reward"], r["map"]): r for r in success}
     rows = []
     for config in grid.configs:
         runs = grid.runs[config]
-        finals = [sorted(r.curve)[-1][1] for r in runs if r.curve]
+        finals = [final_value(r.curve)[1] for r in runs if r.curve]
         row: dict[str, Any] = {"algo": config[0], "reward": config[1], "config": config_label(*config), "seeds": len(runs),
                                "validation_final": float(np.mean(finals)) if finals else None}  # fmt: skip
         for m in grid.maps:
-            scores, seeds = grid.scores(config, [m])
-            interval = ss.mean_interval(scores, reps=reps, seed=seed) if seeds else {"point": None, "lo": None, "hi": None}
-            row.update({f"{m}_mean": interval["point"], f"{m}_lo": interval["lo"], f"{m}_hi": interval["hi"]})
-        scores, seeds = grid.scores(config, grid.maps)
-        interval = ss.iqm_interval(scores, reps=reps, seed=seed) if seeds else {"point": None, "lo": None, "hi": None}
-        row.update({"all_iqm": interval["point"], "all_lo": interval["lo"], "all_hi": interval["hi"]})
+            r = by.get((*config, m), {})
+            row.update({f"{m}_mean": r.get("mean"), f"{m}_lo": r.get("mean_lo"), f"{m}_hi": r.get("mean_hi")})
+        # all test maps: success_rows' pooled row, or the single map's own when there is only one
+        r = by.get((*config, "all test maps" if len(grid.maps) > 1 else (grid.maps or [""])[0]), {})
+        row.update({"all_iqm": r.get("iqm"), "all_lo": r.get("iqm_lo"), "all_hi": r.get("iqm_hi")})
         rows.append(row)
     return rows
 
@@ -169,6 +175,16 @@ def _compared(row: dict[str, Any], side: str) -> str:
     return row[side] if row.get("algo") else ALGO_LABELS.get(row[side], row[side])
 
 
+def seed_medians(runs: list[RunData], map_name: str, key: str) -> list[float]:
+    """Per run, the median of `key` over its successful episodes on `map_name` (runs without one left out)."""
+    medians = []
+    for r in runs:
+        values = [float(e[key]) for e in r.evals[map_name] if e["outcome"] == "success" and np.isfinite(float(e[key]))]
+        if values:
+            medians.append(float(np.median(values)))
+    return medians
+
+
 def episode_rows(grid: _Grid) -> list[dict[str, Any]]:
     """Per config and test map: the successful episodes' measures, the median per seed, then over the seeds
     their median, min and max (a seed without a success contributes nothing to that map's row)."""
@@ -180,15 +196,12 @@ def episode_rows(grid: _Grid) -> list[dict[str, Any]]:
                 continue
             row: dict[str, Any] = {"algo": config[0], "reward": config[1], "config": config_label(*config), "map": m,
                                    "seeds": len(runs), "successes": 0, "episodes": 0}  # fmt: skip
-            per_seed: dict[str, list[float]] = {k: [] for k in EPISODE_METRICS}
+            per_seed: dict[str, list[float]] = {}
             for r in runs:
-                done = [e for e in r.evals[m] if e["outcome"] == "success"]
-                row["successes"] += len(done)
+                row["successes"] += sum(e["outcome"] == "success" for e in r.evals[m])
                 row["episodes"] += len(r.evals[m])
-                for k in EPISODE_METRICS:
-                    values = [float(e[k]) for e in done if np.isfinite(float(e[k]))]
-                    if values:
-                        per_seed[k].append(float(np.median(values)))
+            for k in EPISODE_METRICS:
+                per_seed[k] = seed_medians(runs, m, k)
             row["seeds_with_success"] = len(per_seed["steps"])
             for k, values in per_seed.items():
                 row[f"{k}_median"] = float(np.median(values)) if values else None
@@ -261,7 +274,7 @@ def learning_rows(grid: _Grid, threshold: float, k: int) -> list[dict[str, Any]]
                    "final_step": None, "churn_k": None, "churn_min": None, "churn_max": None, "churn_range": None,
                    "churn_std": None}  # fmt: skip
             if r.curve:
-                last = sorted(r.curve)[-1]
+                last = final_value(r.curve)
                 c = ss.churn(r.curve, k)
                 row.update(steps_to_threshold=ss.steps_to_threshold(r.curve, threshold), final=last[1], final_step=last[0],
                            churn_k=c["k"], churn_min=c["min"], churn_max=c["max"], churn_range=c["range"], churn_std=c["std"])
@@ -344,7 +357,8 @@ def write_seed_report(runs: list[RunData], out: Path, maps: list[str] | None = N
           f"95 % percentile bootstrap with {reps} resamples (seed {seed}); runs are the unit of the across-seed "
           "statistics, goals the unit of the paired tests within a seed.", ""]  # fmt: skip
 
-    tables["seed_summary"] = rows = summary_rows(grid, reps, seed)
+    success = success_rows(grid, reps, seed)
+    tables["seed_summary"] = rows = summary_rows(grid, success)
     md += [f"{h2} Summary", "",
            "Per config: training seeds, the final greedy success on the validation map (mean over seeds; the map every "
            "in-training decision used), and the mean success on each test map with its 95 % stratified-bootstrap "
@@ -375,7 +389,7 @@ def write_seed_report(runs: list[RunData], out: Path, maps: list[str] | None = N
         md.append(f"**Budget raised after a first training** (continued from a checkpoint): {', '.join(raised)}.")
     md.append("")
 
-    tables["seed_success"] = rows = success_rows(grid, reps, seed)
+    tables["seed_success"] = rows = success
     md += [f"{h2} Success on the test maps across seeds", "",
            "Per config the per-seed success rates (each over the map's goals); mean and interquartile mean (IQM, "
            "`scipy.stats.trim_mean(0.25)` over all values of the row: it trims int(0.25 n) from each end, so a "

@@ -28,6 +28,7 @@ from zenav.deploy.experiment import seed_stats as ss
 from zenav.deploy.experiment.report_format import fmt, jsonable, md_table, pct, write_table
 from zenav.deploy.experiment.report_inputs import config_label
 from zenav.deploy.experiment.seed_data import DataError, RunData, load_data
+from zenav.deploy.experiment.seed_report import final_value, seed_medians
 
 
 def _rate(episodes: list[dict[str, Any]], outcome: str) -> float:
@@ -35,11 +36,7 @@ def _rate(episodes: list[dict[str, Any]], outcome: str) -> float:
 
 
 def _median_of_seed_medians(runs: list[RunData], map_name: str, key: str) -> float | None:
-    medians = []
-    for r in runs:
-        values = [float(e[key]) for e in r.evals[map_name] if e["outcome"] == "success" and np.isfinite(float(e[key]))]
-        if values:
-            medians.append(float(np.median(values)))
+    medians = seed_medians(runs, map_name, key)
     return float(np.median(medians)) if medians else None
 
 
@@ -101,7 +98,7 @@ def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "s
                             "timeout": float(np.mean([_rate(r.evals[m], "timeout") for r in done])),
                             "lin_jerk_median": _median_of_seed_medians(done, m, "lin_jerk"),
                             "ang_jerk_median": _median_of_seed_medians(done, m, "ang_jerk")})  # fmt: skip
-        finals = [sorted(r.curve)[-1][1] for r in runs if r.curve]
+        finals = [final_value(r.curve)[1] for r in runs if r.curve]
         if finals:
             interval = ss.mean_interval(np.array([[v] for v in finals]), reps=reps, seed=seed)
             validation.append({"world": label, "train_map": world["train_map"], "seeds": len(finals), "per_seed": finals, "mean": interval["point"],
