@@ -20,13 +20,15 @@ from __future__ import annotations
 import numpy as np
 
 
-def ramp(u0: np.ndarray, target: np.ndarray, accel: float, decel: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def ramp(u0: np.ndarray, target: np.ndarray, accel: float | np.ndarray, decel: float | np.ndarray,
+         dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Velocities after `dt` (and their mean over it) starting at `u0` and driving towards `target`.
 
-    Vectorised over any shape; `accel` and `decel` are positive rates in units per second.
+    Vectorised over any shape; `accel` and `decel` are positive rates in units per second, scalars
+    or arrays that broadcast against `u0` (the simulator ramps v and w in one call, one row each).
     Returns (u_end, u_mean).
     """
-    if not (accel > 0 and decel > 0 and dt > 0):
+    if not (np.all(np.asarray(accel) > 0) and np.all(np.asarray(decel) > 0) and dt > 0):
         raise ValueError(f"ramp needs positive accel, decel and dt, got {accel}, {decel}, {dt}")
     u0 = np.asarray(u0, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)

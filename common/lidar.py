@@ -202,6 +202,50 @@ def nearest_obstacle(points: np.ndarray, segments: np.ndarray, circles: np.ndarr
     return best.reshape(k, p), np.stack([nx_best, ny_best], axis=-1).reshape(k, p, 2)
 
 
+class Capsules:
+    """A fixed world's segments and circles as capsules (a segment with a radius; a circle is a
+    zero-length one) for nearest-obstacle queries on a few points at a time.
+
+    `nearest` gives what `nearest_obstacle` gives for shared geometry, in one pass over S + C
+    capsules with the per-capsule terms computed once: the movers' wall bounce asks it every step
+    for the handful of discs near something, where the fixed cost of each numpy call dominates.
+    """
+
+    def __init__(self, segments: np.ndarray, circles: np.ndarray) -> None:
+        segments = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+        circles = np.asarray(circles, dtype=np.float64).reshape(-1, 3)
+        self.ax = np.concatenate([segments[:, 0], circles[:, 0]])
+        self.ay = np.concatenate([segments[:, 1], circles[:, 1]])
+        self.ex = np.concatenate([segments[:, 2] - segments[:, 0], np.zeros(len(circles))])
+        self.ey = np.concatenate([segments[:, 3] - segments[:, 1], np.zeros(len(circles))])
+        self.inv_length2 = 1.0 / np.maximum(self.ex * self.ex + self.ey * self.ey, 1e-12)
+        self.radius = np.concatenate([np.zeros(len(segments)), circles[:, 2]])
+
+    def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (n,) from points (n, 2) to the nearest capsule (0 inside one) and the unit normal
+        (n, 2) from it towards the point ((1, 0) for a point on a segment's centre line)."""
+        n = points.shape[0]
+        if n == 0 or self.ax.size == 0:
+            return np.full(n, np.inf), np.tile([1.0, 0.0], (n, 1))
+        qx = points[:, 0:1] - self.ax  # (n, S + C): from each capsule's start to the point
+        qy = points[:, 1:2] - self.ay
+        s = qx * self.ex
+        s += qy * self.ey
+        s *= self.inv_length2
+        np.clip(s, 0.0, 1.0, out=s)
+        qx -= s * self.ex  # now from the nearest point of the centre line to the point
+        qy -= s * self.ey
+        length = np.hypot(qx, qy)
+        j = np.argmin(length - self.radius, axis=1)
+        rows = np.arange(n)
+        norm = length[rows, j]
+        dist = np.maximum(norm - self.radius[j], 0.0)
+        far = norm > 1e-12
+        safe = np.where(far, norm, 1.0)
+        normal = np.column_stack([np.where(far, qx[rows, j] / safe, 1.0), np.where(far, qy[rows, j] / safe, 0.0)])
+        return dist, normal
+
+
 def cast_fan_discs(origins: np.ndarray, headings: np.ndarray, beam_angles: np.ndarray, discs: np.ndarray,
                    range_max: float) -> np.ndarray:
     """`cast_rays_discs` for a fan of evenly spaced beams (B,) relative to each robot's heading (K,):
@@ -230,15 +274,16 @@ def cast_fan_discs(origins: np.ndarray, headings: np.ndarray, beam_angles: np.nd
     span = (beam_angles[-1] - beam_angles[0]) / 2
     # a window can only wrap past +/- pi if the fan and the widest disc reach round the back
     turns = (0.0,) if span + float(half[seen].max(initial=0.0)) + spacing < np.pi else (-2 * np.pi, 0.0, 2 * np.pi)
-    robot, disc_i, first, last = [], [], [], []
+    windows = []
     for turn in turns:
         lo = np.ceil((bearing + turn - half) / spacing) - 1
         hi = np.floor((bearing + turn + half) / spacing) + 1
-        lo, hi = np.maximum(lo, 0), np.minimum(hi, b - 1)
+        np.maximum(lo, 0, out=lo)
+        np.minimum(hi, b - 1, out=hi)
         ok = seen & (hi >= lo)
         kk, mm = np.nonzero(ok)
-        robot.append(kk), disc_i.append(mm), first.append(lo[ok].astype(np.int64)), last.append(hi[ok].astype(np.int64))
-    kk, mm, lo, hi = (np.concatenate(x) for x in (robot, disc_i, first, last))
+        windows.append((kk, mm, lo[ok].astype(np.int64), hi[ok].astype(np.int64)))
+    kk, mm, lo, hi = windows[0] if len(windows) == 1 else (np.concatenate(x) for x in zip(*windows))
     counts = hi - lo + 1
     if counts.size == 0 or counts.sum() == 0:
         return out.reshape(k, b)

@@ -53,6 +53,7 @@ class Movers:
         self.speed = np.zeros((k, m))
         self.waypoint = np.zeros((k, m, 2))
         self._pending: np.ndarray | None = None  # waypoint movers that bounced: new waypoint next step
+        self._earlier = np.tril(np.ones((m, m), dtype=bool), -1)  # [j, i]: mover i is placed before j
 
     @property
     def count(self) -> int:
@@ -75,7 +76,7 @@ class Movers:
         # earlier mover of their env are drawn again, until none is (mover 0 never waits on another)
         pos = sample(np.repeat(ids, m), rng, r + 0.02).reshape(n, m, 2)
         bad = np.ones((n, m), dtype=bool)
-        earlier = np.tril(np.ones((m, m), dtype=bool), -1)  # [j, i]: i < j
+        earlier = self._earlier  # [j, i]: i < j
         for _ in range(200):
             near_robot = np.hypot(*(pos - robot_xy[:, None, :]).transpose(2, 0, 1)) < robot_radius + r + SPAWN_GAP
             gaps = np.hypot(*(pos[:, :, None, :] - pos[:, None, :, :]).transpose(3, 0, 1, 2))  # (n, M, M)

@@ -18,7 +18,7 @@ from functools import partial
 import numpy as np
 
 from zenav.common.dynamics import ramp
-from zenav.common.lidar import cast_fan_discs, cast_rays, clean_scan, distance_to_obstacles, nearest_obstacle, sector_minima
+from zenav.common.lidar import Capsules, cast_fan_discs, cast_rays, clean_scan, distance_to_obstacles, nearest_obstacle, sector_minima
 from zenav.common.maps import MapError, NavMap, load_map
 from zenav.common.movers import MoverSpec, Movers
 from zenav.common import procedural
@@ -246,6 +246,9 @@ class NavBatch:
         self.reward_terms = REWARD_TERMS[cfg.reward]
         self.mover_spec = mover_spec(cfg, self.map)
         self.movers = Movers(k, self.mover_spec) if self.mover_spec.count else None
+        # (accel, decel) columns for the stacked (v, w) rows that `ramp` drives in one call
+        self._ramp_rates = (np.array([[cfg.lin_accel], [cfg.ang_accel]]), np.array([[cfg.lin_decel], [cfg.ang_decel]]))
+        self._capsules: Capsules | None = None  # the fixed world's nearest-obstacle query, built on first use
 
     # -- episodes -------------------------------------------------------------------------------
 
@@ -375,15 +378,23 @@ class NavBatch:
         # the map's distance raster (cell centre to the nearest blocked cell) bounds the true distance
         # from below to within a cell diagonal, so only points it puts near something are computed exactly
         k, p = points.shape[:2]
-        self.map.clearance_map(0.0)  # makes sure the raster exists
-        rows, cols = self.map.world_to_cell(points[..., 0], points[..., 1])
+        if self._capsules is None:
+            self._capsules = Capsules(self.segments, self.circles)
+            self.map.clearance_map(0.0)  # makes sure the raster exists
+        raster, res = self.map._distance, self.map.mask_resolution
+        xmin, ymin = self.map.bounds[:2]
+        cols = ((points[..., 0] - xmin) * (1.0 / res)).astype(np.intp)
+        rows = ((points[..., 1] - ymin) * (1.0 / res)).astype(np.intp)
+        np.clip(cols, 0, raster.shape[1] - 1, out=cols)
+        np.clip(rows, 0, raster.shape[0] - 1, out=rows)
         dist = np.full((k, p), np.inf)
         normal = np.zeros((k, p, 2))
-        near = self.map._distance[rows, cols] < within + 1.5 * self.map.mask_resolution
+        near = raster[rows, cols] < within + 1.5 * res
         if near.any():
-            d, n = nearest_obstacle(points[near][None], self.segments, self.circles)
-            dist[near], normal[near] = d[0], n[0]
-        normal[dist >= within] = 0.0
+            d, n = self._capsules.nearest(points[near])
+            close = d < within
+            dist[near] = d
+            normal[near] = np.where(close[:, None], n, 0.0)
         return dist, normal
 
     # -- stepping -------------------------------------------------------------------------------
@@ -431,8 +442,8 @@ class NavBatch:
         v_cmd = (actions[:, 0].astype(np.float64) + 1.0) * 0.5 * cfg.v_max  # §3.2: v in [0, v_max]
         w_cmd = actions[:, 1].astype(np.float64) * cfg.w_max
         if cfg.accel_limits:  # the executed velocity ramps towards the command (common/dynamics.py)
-            v, v_mean = ramp(self.v, v_cmd, cfg.lin_accel, cfg.lin_decel, cfg.dt)
-            w, w_mean = ramp(self.w, w_cmd, cfg.ang_accel, cfg.ang_decel, cfg.dt)
+            (v, w), (v_mean, w_mean) = ramp(np.stack([self.v, self.w]), np.stack([v_cmd, w_cmd]),
+                                            self._ramp_rates[0], self._ramp_rates[1], cfg.dt)
         else:  # kinematic: executed = commanded within the step
             v = v_mean = v_cmd
             w = w_mean = w_cmd

@@ -9,7 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from zenav.common.lidar import nearest_obstacle
+from zenav.common.lidar import Capsules, nearest_obstacle
 from zenav.common.maps import MapError, load_map
 from zenav.common.sim import EnvConfig, NavBatch
 
@@ -216,3 +216,19 @@ def test_a_moving_mover_smears_across_the_slam_grid():
 
     assert ghosts(0.0) == 0  # a still mover is mapped where it is, and nowhere else
     assert ghosts(0.5) >= 3  # a moving one leaves occupied cells behind, kept until a scan sees through them
+
+
+def test_the_capsule_query_agrees_with_nearest_obstacle_inside_outside_and_on_the_geometry():
+    segments = np.array([[0.0, 0.0, 4.0, 0.0], [4.0, 0.0, 4.0, 3.0]])
+    circles = np.array([[1.0, 2.0, 0.5], [3.0, 5.0, 0.2]])
+    caps = Capsules(segments, circles)
+    # by hand: above the first wall, inside the first disc, right of the corner, on a wall
+    dist, normal = caps.nearest(np.array([[2.0, 0.3], [1.1, 2.0], [5.0, -1.0], [2.0, 0.0]]))
+    np.testing.assert_allclose(dist, [0.3, 0.0, np.sqrt(2.0), 0.0], atol=1e-12)
+    np.testing.assert_allclose(normal[:3], [[0.0, 1.0], [1.0, 0.0], [np.sqrt(0.5), -np.sqrt(0.5)]], atol=1e-12)
+    np.testing.assert_allclose(normal[3], [1.0, 0.0])  # on the centre line: the documented arbitrary normal
+    points = np.random.default_rng(3).uniform(-2.0, 6.0, (500, 2))
+    ref_dist, ref_normal = nearest_obstacle(points[None], segments, circles)
+    dist, normal = caps.nearest(points)
+    np.testing.assert_allclose(dist, ref_dist[0], atol=1e-12)
+    np.testing.assert_allclose(normal, ref_normal[0], atol=1e-9)
