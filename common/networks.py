@@ -5,7 +5,8 @@
 - `DeterministicActor` (TD3, DDPG): ReLU trunk, tanh output.
 - `FusedCritic`: N Q-networks evaluated as ONE batched network (weights stacked along a
   leading critic axis, one `torch.baddbmm` per layer), so SAC's and TD3's twin critics cost one
-  kernel per layer instead of two. DDPG builds it with N = 1.
+  kernel per layer instead of two. DDPG builds it with N = 1. Optionally with layer norm after
+  each hidden layer (`AlgoConfig.critic_layer_norm`; off in the paper).
 
 Actions are normalised to [-1, 1] (the env scales them to v and w), so no action rescaling here.
 """
@@ -104,9 +105,11 @@ class FusedCritic(nn.Module):
     d_out); each critic is initialised like its own nn.Linear stack would be.
     """
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], n_critics: int = 2) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden: Sequence[int], n_critics: int = 2,
+                 layer_norm: bool = False) -> None:
         super().__init__()
         self.n_critics = n_critics
+        self.layer_norm = layer_norm
         dims = [obs_dim + act_dim, *hidden, 1]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
@@ -114,6 +117,10 @@ class FusedCritic(nn.Module):
             bound = 1.0 / math.sqrt(d_in)  # nn.Linear's default init, per critic
             self.weights.append(nn.Parameter(torch.empty(n_critics, d_in, d_out).uniform_(-bound, bound)))
             self.biases.append(nn.Parameter(torch.empty(n_critics, 1, d_out).uniform_(-bound, bound)))
+        # layer norm's per-critic gain and shift after each hidden layer, before the ReLU (as in
+        # RLPD and BRO); the gain starts at 1 and the shift at 0, like nn.LayerNorm
+        self.norm_gains = nn.ParameterList([nn.Parameter(torch.ones(n_critics, 1, d)) for d in hidden] if layer_norm else [])
+        self.norm_shifts = nn.ParameterList([nn.Parameter(torch.zeros(n_critics, 1, d)) for d in hidden] if layer_norm else [])
 
     def forward(self, obs: torch.Tensor, actions: torch.Tensor, first_only: bool = False) -> torch.Tensor:
         """Q-values (n_critics, B) in fp32; with `first_only`, only critic 1's, as (1, B) (TD3's actor loss)."""
@@ -124,7 +131,13 @@ class FusedCritic(nn.Module):
         for i, (weight, bias) in enumerate(zip(self.weights, self.biases)):
             if first_only:  # a slice only when needed: its backward costs a full-size zero fill
                 weight, bias = weight[:1], bias[:1]
-            if i < last:
+            if i < last and self.layer_norm:
+                gain, shift = self.norm_gains[i], self.norm_shifts[i]
+                if first_only:
+                    gain, shift = gain[:1], shift[:1]
+                h = torch.baddbmm(bias, h, weight)
+                h = torch.relu(torch.addcmul(shift, nn.functional.layer_norm(h, h.shape[-1:]), gain))
+            elif i < last:
                 h = torch.relu(torch.baddbmm(bias, h, weight))
             else:  # the Q output in fp32 (see full_precision)
                 with torch.autocast(h.device.type, enabled=False):
@@ -141,8 +154,8 @@ def build_actor(algo: str, obs_dim: int, act_dim: int, hidden: Sequence[int]) ->
     raise ValueError(f"unknown algo {algo!r}; valid: sac, td3, ddpg")
 
 
-def build_critic(algo: str, obs_dim: int, act_dim: int, hidden: Sequence[int]) -> FusedCritic:
-    """Twin fused critics for SAC and TD3, a single one for DDPG."""
+def build_critic(algo: str, obs_dim: int, act_dim: int, hidden: Sequence[int], layer_norm: bool = False) -> FusedCritic:
+    """Twin fused critics for SAC and TD3, a single one for DDPG (with layer norm in the hidden layers if asked)."""
     if algo not in ("sac", "td3", "ddpg"):
         raise ValueError(f"unknown algo {algo!r}; valid: sac, td3, ddpg")
-    return FusedCritic(obs_dim, act_dim, hidden, n_critics=1 if algo == "ddpg" else 2)
+    return FusedCritic(obs_dim, act_dim, hidden, n_critics=1 if algo == "ddpg" else 2, layer_norm=layer_norm)

@@ -116,7 +116,7 @@ class Algorithm:
         with torch.random.fork_rng(devices=[]):  # seeded init that leaves the global RNG as it was
             torch.manual_seed(cfg.seed)
             self.actor: GaussianActor | DeterministicActor = build_actor(cfg.algo, obs_dim, act_dim, cfg.hidden)
-            self.qf: FusedCritic = build_critic(cfg.algo, obs_dim, act_dim, cfg.hidden)
+            self.qf: FusedCritic = build_critic(cfg.algo, obs_dim, act_dim, cfg.hidden, cfg.critic_layer_norm)
         self.actor.to(self.device)
         self.qf.to(self.device)
         self.qf_target = _frozen_copy(self.qf)

@@ -117,6 +117,11 @@ class AlgoConfig:
     """Updates over which per_beta rises to 1 (about the length of a small-profile run)."""
     per_eps: float = 1e-6
     """Added to |TD error| so no row's priority is zero (Ape-X and Schaul et al. use 1e-6)."""
+    critic_layer_norm: bool = False
+    """Layer norm (per-critic gain and shift) after each hidden layer of the critics, before the ReLU.
+
+    Not in the paper (off there). Ball et al. 2023 (RLPD) and Nauman et al. 2024 (BRO) use it to keep
+    critics stable at high learning rates and update ratios."""
     bf16: bool = False
     """Run matmuls under bf16 autocast (fp32 master weights, fp32 losses); ~2-4x faster on AMX CPUs."""
     device: str = "cpu"

@@ -64,6 +64,31 @@ def test_fused_critic_equals_separate_critics(n_critics):
     assert not torch.equal(critic.weights[0][0], critic.weights[0][-1]) or n_critics == 1  # independent inits
 
 
+def test_layer_norm_critic_equals_separate_linear_layernorm_relu_stacks():
+    critic = FusedCritic(OBS_DIM, ACT_DIM, HIDDEN, 2, layer_norm=True)
+    with torch.no_grad():  # gains and shifts away from 1 and 0, different per critic
+        for gain, shift in zip(critic.norm_gains, critic.norm_shifts):
+            gain.uniform_(0.5, 1.5), shift.uniform_(-0.3, 0.3)
+    obs, actions = torch.randn(10, OBS_DIM), torch.rand(10, ACT_DIM) * 2 - 1
+    fused = critic(obs, actions)
+    for i in range(2):
+        h = torch.cat([obs, actions], -1)
+        for layer, (weight, bias) in enumerate(zip(critic.weights, critic.biases)):
+            h = h @ weight[i] + bias[i, 0]
+            if layer < len(HIDDEN):
+                norm = torch.nn.LayerNorm(HIDDEN[layer])
+                with torch.no_grad():
+                    norm.weight.copy_(critic.norm_gains[layer][i, 0]), norm.bias.copy_(critic.norm_shifts[layer][i, 0])
+                h = torch.relu(norm(h))
+        torch.testing.assert_close(fused[i], h.squeeze(-1))
+    torch.testing.assert_close(critic(obs, actions, first_only=True), fused[:1])
+    # a hidden layer's output is normalised: scaling the first layer's weights and bias changes nothing
+    with torch.no_grad():
+        critic.weights[0].mul_(7.0), critic.biases[0].mul_(7.0)
+    torch.testing.assert_close(critic(obs, actions), fused, atol=1e-4, rtol=1e-4)
+    assert len(list(FusedCritic(OBS_DIM, ACT_DIM, HIDDEN, 2).parameters())) == 2 * (len(HIDDEN) + 1)
+
+
 def test_fused_critic_gradients_stay_per_critic():
     critic = FusedCritic(OBS_DIM, ACT_DIM, HIDDEN, 2)
     critic(torch.randn(8, OBS_DIM), torch.randn(8, ACT_DIM))[0].sum().backward()
