@@ -244,6 +244,10 @@ class Algorithm:
         if saved_shape != own_shape:
             raise ValueError(f"checkpoint networks (hidden, obs_dim, act_dim) = {saved_shape} do not match "
                              f"this learner's {own_shape}")
+        saved_norm = bool(saved_config.get("critic_layer_norm", False))
+        if saved_norm != self.config.critic_layer_norm:
+            raise ValueError(f"checkpoint critics have critic_layer_norm={saved_norm}, this learner's "
+                             f"{self.config.critic_layer_norm}")
         missing = [key for key in (*self._modules(), *self._optimizers(), "num_updates", "rng_state") if key not in state]
         if missing:
             raise ValueError(f"checkpoint lacks {', '.join(missing)}")

@@ -250,6 +250,10 @@ def test_loading_another_algorithms_state_is_refused():
         make_algorithm(small("td3", hidden=(32, 32))).load_state_dict(td3.state_dict())
     with pytest.raises(ValueError, match="match"):
         make_algorithm(small("td3"), obs_dim=OBS_DIM + 1).load_state_dict(td3.state_dict())
+    with pytest.raises(ValueError, match="critic_layer_norm"):
+        make_algorithm(small("td3", critic_layer_norm=True)).load_state_dict(td3.state_dict())
+    normed = make_algorithm(small("sac", critic_layer_norm=True))
+    make_algorithm(small("sac", critic_layer_norm=True)).load_state_dict(normed.state_dict())  # its own kind loads
 
 
 # -- bad input -----------------------------------------------------------------------------
