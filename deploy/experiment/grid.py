@@ -507,7 +507,7 @@ def write_config_data(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) 
 # ---------------------------------------------------------------------------------------- report
 
 
-def seed_aggregate(manifest: Manifest, keys: list[ConfigKey], maps: tuple[str, ...] = EVAL_MAPS) -> list[dict[str, Any]]:
+def seed_aggregate(manifest: Manifest, keys: list[ConfigKey], maps: tuple[str, ...]) -> list[dict[str, Any]]:
     """Per (map, algo, reward): success rate over the training seeds (mean, std, min, max) and pooled."""
     from zenav.common.metrics import wilson_interval
     from zenav.deploy.experiment import paper_numbers
@@ -612,7 +612,7 @@ def write_data_report(data_dir: Path, out: Path, heading: str = "#", runs: set[s
     return write_seed_report(data, out, order, load_maps(data_dir), reps=reps or seed_stats.DEFAULT_REPS, heading=heading)
 
 
-def _report_inputs(manifest: Manifest, keys: list[ConfigKey], maps: tuple[str, ...] = EVAL_MAPS) -> list[Any]:
+def _report_inputs(manifest: Manifest, keys: list[ConfigKey], maps: tuple[str, ...]) -> list[Any]:
     """What the report is made of; an unchanged list means the report on disk is current."""
     return [[k.name, m, e["evals"][m]["dir"], e["evals"][m].get("written"), e["evals"][m]["episodes"]]
             for k in keys for e in [manifest.entry(k)] for m in maps if m in e["evals"]]  # fmt: skip
@@ -625,7 +625,7 @@ def _say(message: str) -> None:
     print(f"{time.strftime('%H:%M:%S')} {message}", flush=True)
 
 
-def _rates_text(entry: dict[str, Any], maps: tuple[str, ...] = EVAL_MAPS) -> str:
+def _rates_text(entry: dict[str, Any], maps: tuple[str, ...]) -> str:
     return ", ".join(f"{m} {_pct(entry['evals'][m]['success_rate'])}" if m in entry["evals"] else f"{m} –" for m in maps)
 
 
