@@ -27,7 +27,8 @@ def test_first_reach_is_the_earliest_point_at_or_above_the_threshold():
 def test_summary_counts_a_seed_that_never_got_there_as_after_the_budget():
     def record(seed, curve):
         return {"seed": seed, "curve": curve, "reach": {f"{int(100 * th)}": solve.first_reach(curve, th) for th in solve.THRESHOLDS},
-                "final": {"validation": {"success": curve[-1]["success"]}, "cluttered": {"success": 0.9 + 0.01 * seed}}}
+                "final": {"validation": {"success": curve[-1]["success"]}, "cluttered": {"success": 0.9 + 0.01 * seed}},
+                "selected": {"cluttered": 0.8 + 0.05 * seed}}
 
     records = [record(0, _curve([(30, 0.8), (60, 0.96)])), record(1, _curve([(30, 0.9), (90, 0.97)])),
                record(2, _curve([(30, 0.5), (60, 0.7)]))]
@@ -38,6 +39,7 @@ def test_summary_counts_a_seed_that_never_got_there_as_after_the_budget():
     assert summary["80"]["median_t"] == 30 and summary["80"]["reached"] == "2/3"
     assert summary["final_cluttered"] == {"median": 0.91, "min": 0.9, "max": 0.92}
     assert summary["best_validation"] == 0.96
+    assert summary["selected_cluttered"] == pytest.approx({"median": 0.85, "min": 0.8, "max": 0.9, "seeds": 3})
     assert json.loads(json.dumps(solve._jsonable(summary)))["95"]["max_t"] is None
 
 
@@ -68,6 +70,10 @@ def test_a_tiny_real_run_gives_a_curve_finals_a_summary_and_a_figure(tmp_path: P
     assert len(times) >= 2 and times == sorted(times) and times[0] > 5.0  # seconds from launch: start-up counts
     assert all(0.0 <= p["success"] <= 1.0 for p in record["curve"])
     assert record["curve"][-1]["updates"] > 0 and set(record["final"]) == {"validation", "cluttered"}
+    best = max(p["success"] for p in record["curve"])  # the kept snapshot is the latest with the best validation
+    assert record["selected"]["validation"] == best
+    assert record["selected"]["t"] == max(p["t"] for p in record["curve"] if p["success"] == best)
+    assert 0.0 <= record["selected"]["cluttered"] <= 1.0 and "| cluttered, best-on-val. snapshot |" in solve.results_table(out)
     assert summary["zenav"]["seeds"] == [0] and (out / "solve.png").stat().st_size > 1000
     # resumable: a second call with the same label and settings finds the seed done and trains nothing
     again = solve.run([0], 0.25, 5.0, ["--hidden", "32,32", "--learning-starts", "200"], "tiny", out, peer="none", episodes=8)

@@ -8,7 +8,9 @@ After the run, every snapshot is evaluated on the validation map (its 64 fixed g
 trains. The figures per seed: the seconds (from the launch of the process, so start-up and the
 warm-up count), env steps and updates at which the greedy policy first reaches 80%, 90% and 95%
 on `validation`, and the final policy's success on `validation` and on the test map `cluttered`
-(evaluated once, at the end).
+(evaluated once, at the end). Beside the final policy, the snapshot a user choosing on the
+validation map would keep (the best validation success, the latest of equals) is evaluated once
+on `cluttered` too (`selected`).
 
 The peer (`--peer sb3`, on by default): Stable-Baselines3's SAC on the single Gymnasium env
 (`zenav/Nav-v0`, train map, dense reward), the same hidden sizes, batch, replay capacity,
@@ -98,15 +100,17 @@ def evaluate_run(kind: str, run_dir: Path, launched: float, episodes: int, env_c
     snaps = _snapshots(run_dir)
     if not snaps:
         raise SolveError(f"{run_dir}: the run left no policy snapshots (see its log)")
-    for i, path in enumerate(snaps):
+
+    def load(path: Path) -> tuple[Any, Any, dict[str, Any]]:
+        """(policy, env config for a map name, counters) of one snapshot."""
         if kind == "zenav":
             policy, config = load_policy(path)
-            counters = config["counters"]
-            env = eval_env_config(config, VALIDATION)
-        else:
-            policy, env = _SB3Greedy(path), env_cfg
-            counters = json.loads(path.with_suffix(".json").read_text())
-        result = _evaluate(policy, env, VALIDATION, episodes)
+            return policy, (lambda name: eval_env_config(config, name)), config["counters"]
+        return _SB3Greedy(path), (lambda name: env_cfg), json.loads(path.with_suffix(".json").read_text())
+
+    for i, path in enumerate(snaps):
+        policy, env_for, counters = load(path)
+        result = _evaluate(policy, env_for(VALIDATION), VALIDATION, episodes)
         curve.append({"t": round(counters["wall_time"] - launched, 1), "env_steps": int(counters["env_steps"]),
                       "updates": int(counters["updates"]), **result})
         log(f"  {kind} {path.name} ({i + 1}/{len(snaps)}): {curve[-1]['t']:.0f} s, {curve[-1]['env_steps']} env steps, "
@@ -117,7 +121,16 @@ def evaluate_run(kind: str, run_dir: Path, launched: float, episodes: int, env_c
     else:
         final_policy, final_env = _SB3Greedy(snaps[-1]), (lambda name: env_cfg)
     final = {name: _evaluate(final_policy, final_env(name), name, episodes) for name in FINAL_MAPS}
-    return {"curve": curve, "reach": {f"{int(100 * th)}": first_reach(curve, th) for th in THRESHOLDS}, "final": final}
+    # the policy a user keeps when choosing on the validation map: the snapshot with the best
+    # validation success (the latest of equals), then evaluated once on the test map
+    best = max(range(len(curve)), key=lambda i: (curve[i]["success"], curve[i]["t"]))
+    policy, env_for, _ = load(snaps[best])
+    selected = {"snapshot": snaps[best].name, "t": curve[best]["t"], "validation": curve[best]["success"],
+                "cluttered": _evaluate(policy, env_for("cluttered"), "cluttered", episodes)["success"]}
+    log(f"  {kind} selected on {VALIDATION}: {snaps[best].name} ({100 * selected['validation']:.1f}%) -> "
+        f"{100 * selected['cluttered']:.1f}% on cluttered")
+    return {"curve": curve, "reach": {f"{int(100 * th)}": first_reach(curve, th) for th in THRESHOLDS}, "final": final,
+            "selected": selected}
 
 
 def _run_logged(argv: list[str], log_path: Path, deadline_s: float) -> None:
@@ -190,6 +203,10 @@ def summarise(records: list[dict[str, Any]]) -> dict[str, Any]:
         values = [r["final"][name]["success"] for r in records]
         out[f"final_{name}"] = {"median": float(np.median(values)), "min": min(values), "max": max(values)}
     out["best_validation"] = float(np.median([max(p["success"] for p in r["curve"]) for r in records]))
+    chosen = [r["selected"]["cluttered"] for r in records if "selected" in r]  # older records have none
+    if chosen:
+        out["selected_cluttered"] = {"median": float(np.median(chosen)), "min": min(chosen), "max": max(chosen),
+                                     "seeds": len(chosen)}
     return out
 
 
@@ -307,7 +324,8 @@ def _print_table(summary: dict[str, Any]) -> None:
     from rich.table import Table
 
     table = Table(title=f"bench solve: {summary['label']} ({summary['minutes']} min per seed)")
-    for col in ("run", "seeds", *(f"to {k}% (s)" for k in ("80", "90", "95")), "best val.", "final val.", "final cluttered"):
+    for col in ("run", "seeds", *(f"to {k}% (s)" for k in ("80", "90", "95")), "best val.", "final val.", "final cluttered",
+                "cluttered, best-on-val."):
         table.add_column(col)
     for kind in ("zenav", "sb3"):
         if kind not in summary:
@@ -320,8 +338,10 @@ def _print_table(summary: dict[str, Any]) -> None:
                 return f"never ({e['reached']})"
             return f"{e['median_t']:.0f} [{e['min_t']:.0f}-{e['max_t'] if math.isfinite(e['max_t']) else 'never'}] ({e['reached']})"
 
+        chosen = s.get("selected_cluttered")
         table.add_row(kind, str(len(s["seeds"])), cell("80"), cell("90"), cell("95"), f"{100 * s['best_validation']:.1f}%",
-                      f"{100 * s['final_validation']['median']:.1f}%", f"{100 * s['final_cluttered']['median']:.1f}%")
+                      f"{100 * s['final_validation']['median']:.1f}%", f"{100 * s['final_cluttered']['median']:.1f}%",
+                      f"{100 * chosen['median']:.1f}%" if chosen else "-")
     Console().print(table)
     if summary.get("speedup_to_95"):
         Console().print(f"median time to 95%: zenav {summary['speedup_to_95']:.1f}x faster than SB3")
@@ -337,8 +357,9 @@ def results_table(out: Path) -> str:
     Columns: updates and env steps at the end, the greedy success on the validation map (best
     snapshot, mean of the last three, final policy), the seconds to 80/90/95% on it, and the final
     success on `cluttered` (the test map: shown, never used to choose between configs)."""
-    rows = ["| config | kind | seed | updates | env steps | val. best | val. last 3 | val. final | to 80 / 90 / 95% (s) | cluttered |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+    rows = ["| config | kind | seed | updates | env steps | val. best | val. last 3 | val. final | to 80 / 90 / 95% (s) | cluttered "
+            "| cluttered, best-on-val. snapshot |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for path in sorted(Path(out).glob("*/*-seed*.json")):
         r = json.loads(path.read_text())
         curve = sorted(r["curve"], key=lambda p: p["t"])
@@ -346,5 +367,6 @@ def results_table(out: Path) -> str:
         reach = " / ".join("-" if r["reach"][k] is None else f"{r['reach'][k]['t']:.0f}" for k in ("80", "90", "95"))
         rows.append(f"| {r['label']} | {r['kind']} | {r['seed']} | {curve[-1]['updates']:,} | {curve[-1]['env_steps']:,} | "
                     f"{100 * max(p['success'] for p in curve):.1f}% | {100 * last3:.1f}% | {100 * r['final']['validation']['success']:.1f}% | "
-                    f"{reach} | {100 * r['final']['cluttered']['success']:.1f}% |")
+                    f"{reach} | {100 * r['final']['cluttered']['success']:.1f}% | "
+                    + (f"{100 * r['selected']['cluttered']:.1f}% ({r['selected']['t']:.0f} s) |" if "selected" in r else "- |"))
     return "\n".join(rows)
