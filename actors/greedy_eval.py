@@ -17,6 +17,7 @@ import threading
 from concurrent.futures import Executor, ProcessPoolExecutor
 from concurrent.futures import TimeoutError as FuturesTimeout
 from concurrent.futures.process import BrokenProcessPool
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -37,10 +38,15 @@ class GreedyEvaluator:
     """Runs the map's start/goal protocol with the greedy policy and logs `eval/*` metrics."""
 
     def __init__(self, env_cfg: EnvConfig, eval_map: str, every: int, episodes: int, seed: int,
-                 executor: Executor | None = None) -> None:
+                 executor: Executor | None = None, on_best: Callable[[WeightsMessage, int, float], None] | None = None) -> None:
         self.every = every
         self.executor = executor
         """Where the episodes run (None: in the calling thread)."""
+        self.on_best = on_best
+        """Called with (policy, env steps, success rate) whenever an evaluation is at least as good as every
+        earlier one (so among equals the latest): the learner keeps that policy as run_dir/best.pt."""
+        self.best: tuple[int, float] | None = None
+        """(env steps, success rate) of the best evaluation so far."""
         self.env_cfg = dataclasses.replace(env_cfg, map=eval_map)
         self.map = load_map(eval_map)
         self.start, self.goals, _ = protocol(self.map, episodes, seed, self.env_cfg)
@@ -70,6 +76,14 @@ class GreedyEvaluator:
         with self._lock:
             self.last = rate
             self.history.append((env_steps, rate))
+            improved = self.best is None or rate >= self.best[1]
+            if improved:
+                self.best = (env_steps, rate)
+        if improved and self.on_best is not None:
+            try:
+                self.on_best(msg, env_steps, rate)
+            except Exception:  # keeping the best policy must never stop the learning curve
+                log.exception("could not keep the best policy")
         if logger is not None:
             logger.log(env_steps, **{
                 "eval/success_rate": rate,

@@ -249,6 +249,10 @@ def _print_summary(result) -> None:
         print(f"  recent training success rate {rate:.1%}")
     if result.eval_success_rate is not None:
         print(f"  greedy success rate on the eval map {result.eval_success_rate:.1%}")
+    if result.eval_best:
+        best = result.eval_best
+        print(f"  best on the eval map {best['success_rate']:.1%} at {best['env_steps']:,} env steps: {best['path']} "
+              "(zenav eval / zenav export --checkpoint it)")
     if result.failure:
         print(f"  the run failed: {result.failure}")
     elif result.learner_failed:

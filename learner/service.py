@@ -49,7 +49,7 @@ from zenav.common.config import ConfigError, from_dict
 from zenav.common.policy_file import POLICY_KEY, policy_entry
 from zenav.common.sim import EnvConfig, observation_bounds
 from zenav.common.types import (OUTCOMES, CreditPublisher, EpisodeSummary, SenderRestart, StopReason, TransitionBatch, TransitionStream,
-                          WeightPublisher)
+                          WeightPublisher, WeightsMessage)
 from zenav.learner.algorithms import BadBatchError, DivergenceError
 from zenav.learner.config import LearnerServiceConfig  # noqa: F401  (defined with AlgoConfig; imported from here too)
 from zenav.learner.checkpoint import LATEST, CheckpointError, load_checkpoint, restore, save_checkpoint
@@ -662,16 +662,32 @@ class Learner:
         # the update count in the name too: a resumed run's clock starts again at 0 and must not overwrite
         path = self.run_dir / "snapshots" / f"s{int(round(seconds)):06d}-u{self.updates:09d}.pt"
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(".tmp")
-            torch.save({POLICY_KEY: policy_entry(msg), "algo": self.algorithm.name, "counters": counters,
-                        "config": {**self.run_config, "algo": dataclasses.asdict(self.algo_cfg)}}, tmp)
-            os.replace(tmp, path)
+            self._write_policy(path, msg, counters)
         except OSError as err:
             log.error("policy snapshot not written: %s", err)
             return None
         self.snapshots.append(path)
         return path
+
+    def keep_best(self, msg: WeightsMessage, env_steps: int, success: float, eval_map: str) -> Path:
+        """Write `msg`, the best policy on the evaluation map so far, to run_dir/best.pt (the learning
+        curve's evaluator calls this, from its thread). The file reads like latest.pt in `zenav eval`
+        and `zenav export`; its counters say when it was evaluated and how well."""
+        counters = {**self._counters(), "wall_time": time.time(), "run_seconds": self.clock() - self._run_start,
+                    "evaluated_at_env_steps": int(env_steps), "eval_map": eval_map, "eval_success_rate": float(success)}
+        path = self.run_dir / "best.pt"
+        self._write_policy(path, msg, counters)
+        log.info("best policy so far on %s (%.1f%% at %d env steps, v%d) kept in %s",
+                 eval_map, 100 * success, env_steps, msg.version, path)
+        return path
+
+    def _write_policy(self, path: Path, msg: WeightsMessage, counters: dict[str, Any]) -> None:
+        """A policy file (the checkpoint's policy entry, counters and run config) written atomically."""
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{threading.get_ident()}.tmp")
+        torch.save({POLICY_KEY: policy_entry(msg), "algo": self.algorithm.name, "counters": counters,
+                    "config": {**self.run_config, "algo": dataclasses.asdict(self.algo_cfg)}}, tmp)
+        os.replace(tmp, path)
 
     def resume(self, run_dir: str | Path | None = None) -> bool:
         """Continue from `run_dir/latest.pt` (default: this run's); False if there is none.

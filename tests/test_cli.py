@@ -122,3 +122,25 @@ def test_run_key_file_is_checked_at_once_and_handed_to_every_transport_end(tmp_p
 
     assert os.environ[KEY_FILE_ENV] == str(key.resolve())  # children and every default `auth` read it from here
     assert FrameAuth.from_env() is not None
+
+
+def test_a_run_with_a_learning_curve_keeps_its_best_policy_and_says_where(tmp_path, capsys):
+    from zenav.actors.evaluate import load_policy
+    from zenav.deploy.roles.build import kept_best
+
+    config = tmp_path / "tiny.toml"
+    config.write_text(tiny_toml(max_steps=40, eval_episodes=4).replace("eval_every_steps = 0", "eval_every_steps = 100"))
+    run_dir = tmp_path / "run"
+    rc = main(["train", "--transport", "inproc", "--config", str(config), "--steps", "400", "--eval-map", "empty",
+               "--run-dir", str(run_dir), "--no-progress", "--no-bf16"])
+    assert rc == 0
+    final = json.loads((run_dir / "final_status.json").read_text())
+    history = final["eval_history"]
+    assert len(history) >= 3
+    top = max(rate for _, rate in history)
+    steps = max(s for s, rate in history if rate == top)  # the latest of the best
+    assert final["eval_best"] == {"env_steps": steps, "success_rate": top, "path": str(run_dir / "best.pt")}
+    policy, saved = load_policy(run_dir / "best.pt")  # reads like a checkpoint (zenav eval, zenav export)
+    assert saved["counters"]["evaluated_at_env_steps"] == steps and saved["counters"]["eval_map"] == "empty"
+    assert kept_best(run_dir, "empty") == (steps, top) and kept_best(run_dir, "validation") is None
+    assert f"best on the eval map {top:.1%} at {steps:,} env steps: {run_dir / 'best.pt'}" in capsys.readouterr().out

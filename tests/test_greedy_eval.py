@@ -34,3 +34,24 @@ def test_an_evaluation_in_its_own_process_gives_what_the_thread_gives_and_surviv
         assert there.executor is None
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
+
+
+def test_the_best_evaluation_so_far_is_handed_on_latest_among_equals_and_a_failing_keeper_is_survived(monkeypatch):
+    from zenav.actors import greedy_eval
+
+    rates = iter([0.5, 0.25, 0.5, 0.75, 0.75])  # four goals: 2, 1, 2, 3, 3 reached
+    monkeypatch.setattr(greedy_eval, "_episodes", lambda *a: (
+        (lambda r: (["success"] * int(4 * r) + ["timeout"] * (4 - int(4 * r)), [0.0] * 4))(next(rates))))
+    kept: list[tuple[int, int, float]] = []
+
+    def keep(msg, steps, rate):
+        kept.append((msg.version, steps, rate))
+        if steps == 500:
+            raise OSError("disk full")  # the learning curve goes on regardless
+
+    msg = make_algorithm(algo_config("sac", "small", hidden=(16, 16))).weights_message(1)
+    evaluator = GreedyEvaluator(EnvConfig(map="empty"), "empty", every=100, episodes=4, seed=0, on_best=keep)
+    for steps in (100, 200, 300, 400, 500):
+        evaluator.run(msg, steps, None)
+    assert kept == [(1, 100, 0.5), (1, 300, 0.5), (1, 400, 0.75), (1, 500, 0.75)]  # not 200: worse
+    assert evaluator.best == (500, 0.75) and len(evaluator.history) == 5

@@ -69,9 +69,28 @@ def build_learner(cfg: RunConfig, run_dir: Path, stream: TransitionStream, weigh
         logger, run_dir,
         run_config={"env": dataclasses.asdict(cfg.env_config()), "run": cfg.to_dict()},
     )
-    evaluator = (GreedyEvaluator(cfg.env_config(), cfg.eval_map, cfg.eval_every_steps, cfg.eval_episodes, cfg.seed)
-                 if cfg.eval_every_steps > 0 else None)
+    evaluator = None
+    if cfg.eval_every_steps > 0:
+        evaluator = GreedyEvaluator(cfg.env_config(), cfg.eval_map, cfg.eval_every_steps, cfg.eval_episodes, cfg.seed,
+                                    on_best=lambda msg, steps, rate: learner.keep_best(msg, steps, rate, cfg.eval_map))
+        evaluator.best = kept_best(run_dir, cfg.eval_map)  # a resumed run only replaces it with a better one
     return LearnerParts(learner, algorithm, logger, evaluator)
+
+
+def kept_best(run_dir: Path, eval_map: str) -> tuple[int, float] | None:
+    """(env steps, success rate) of the run's best.pt if it was chosen on `eval_map`, else None."""
+    from zenav.common.policy_file import PolicyFileError, read_checkpoint
+
+    path = Path(run_dir) / "best.pt"
+    if not path.is_file():
+        return None
+    try:
+        counters = read_checkpoint(path).get("counters") or {}
+    except PolicyFileError:
+        return None  # torn or foreign: the next evaluation writes a good one
+    if counters.get("eval_map") != eval_map or "eval_success_rate" not in counters:
+        return None
+    return int(counters.get("evaluated_at_env_steps", 0)), float(counters["eval_success_rate"])
 
 
 def actor_config(cfg: RunConfig, actor_id: str, seed: int) -> ActorConfig:
@@ -79,3 +98,10 @@ def actor_config(cfg: RunConfig, actor_id: str, seed: int) -> ActorConfig:
     return ActorConfig(actor_id=actor_id, num_envs=cfg.envs_per_actor, seed=seed,
                        steps_per_publish=cfg.steps_per_publish, env=cfg.env_config())
 
+
+
+def best_status(evaluator: GreedyEvaluator | None, run_dir: Path) -> dict[str, Any] | None:
+    """The final status's `eval_best`: where the best policy on the evaluation map is kept, and how good it was."""
+    if evaluator is None or evaluator.best is None:
+        return None
+    return {"env_steps": evaluator.best[0], "success_rate": evaluator.best[1], "path": str(Path(run_dir) / "best.pt")}

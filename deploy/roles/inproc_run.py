@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from zenav.actors.actor import Actor
-from zenav.deploy.roles.build import actor_config, build_learner, prepare_torch
+from zenav.deploy.roles.build import actor_config, best_status, build_learner, prepare_torch
 from zenav.deploy.roles.progress import TrainProgress
 from zenav.deploy.roles.results import RunResult, write_final_status
 from zenav.deploy.runconfig import RunConfig, default_run_dir
@@ -71,6 +71,6 @@ def train_inproc(cfg: RunConfig, progress: bool | None = None) -> RunResult:
     status = learner.status()
     status.update(run_dir=str(run_dir), wall_s=time.monotonic() - t0,
                   eval_success_rate=evaluator.last if evaluator else None,
-                  eval_history=evaluator.history if evaluator else [])
+                  eval_history=evaluator.history if evaluator else [], eval_best=best_status(evaluator, run_dir))
     write_final_status(run_dir, status)
     return RunResult.from_status(status)

@@ -210,6 +210,8 @@ def _evaluate_periodically(evaluator: Any, weights: _AnnotatingPublisher, learne
 
 def learner_status(learner: Any, stream: Any, members: Any, evaluator: Any, run_dir: Path) -> dict[str, Any]:
     """The learner's status() with the transport's view of each actor: membership, heartbeats, gaps, lag."""
+    from zenav.deploy.roles.build import best_status
+
     status = learner.status()
     counters = stream.counters()
     alive = members.alive_ids("actor")
@@ -237,6 +239,7 @@ def learner_status(learner: Any, stream: Any, members: Any, evaluator: Any, run_
         refused=stream.refused(),  # frames refused without a sender entry (oversized, unauthenticated...), senders forgotten
         eval_success_rate=None if evaluator is None else evaluator.last,
         eval_history=[] if evaluator is None else list(evaluator.history),
+        eval_best=best_status(evaluator, run_dir),
         host=socket.gethostname(), pid=os.getpid(),
     )
     return status

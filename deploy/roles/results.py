@@ -34,6 +34,8 @@ class RunResult:
     learner_exitcode: int | None = None
     """The learner process's exit code (None: in-process, no separate process)."""
     eval_success_rate: float | None = None
+    eval_best: dict[str, Any] | None = None
+    """The best evaluation on the eval map (env_steps, success_rate) and where its policy is kept (path)."""
     failure: str | None = None
     """Why the supervisor failed the run (a crash-looping learner or actor), None otherwise."""
     status: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
@@ -52,6 +54,7 @@ class RunResult:
             updates=int(status.get("updates") or 0), wall_s=float(status.get("wall_s") or 0.0),
             interrupted=bool(status.get("interrupted")) or stop_reason is StopReason.INTERRUPTED,
             learner_exitcode=status.get("learner_exitcode"), eval_success_rate=status.get("eval_success_rate"),
+            eval_best=status.get("eval_best"),
             failure=status.get("failure"), status=dict(status),
         )
 
