@@ -120,6 +120,8 @@ class Algorithm:
         self.actor.to(self.device)
         self.qf.to(self.device)
         self.qf_target = _frozen_copy(self.qf)
+        # the delivered policy when policy_average > 0: a Polyak average of the actor's iterates
+        self.actor_average = _frozen_copy(self.actor) if cfg.policy_average > 0 else None
         self.actor_optimizer = make_optimizer(self.actor.parameters(), cfg.actor_lr)
         self.qf_optimizer = make_optimizer(self.qf.parameters(), cfg.critic_lr)
         self.generator = torch.Generator(device=self.device)
@@ -189,6 +191,11 @@ class Algorithm:
         loss.backward(inputs=params)
         optimizer.step()
 
+    def _actor_stepped(self) -> None:
+        """After every actor optimiser step: move the averaged actor towards it (policy_average)."""
+        if self.actor_average is not None:
+            polyak_update(self.actor_average.parameters(), self.actor.parameters(), self.config.policy_average)
+
     # -- acting and publishing ------------------------------------------------------------------
 
     def greedy_action(self, obs: np.ndarray) -> np.ndarray:
@@ -198,9 +205,13 @@ class Algorithm:
             actions = self.actor.greedy(torch.from_numpy(obs_array.reshape(-1, self.obs_dim)).to(self.device))
         return actions.float().cpu().numpy().reshape(*obs_array.shape[:-1], self.act_dim)
 
-    def weights_message(self, version: int) -> WeightsMessage:
-        """The actor network as flat float32 numpy arrays, with the meta that `Policy.from_weights` needs."""
-        state = {name: tensor.detach().float().cpu().numpy().copy() for name, tensor in self.actor.state_dict().items()}
+    def weights_message(self, version: int, delivered: bool = False) -> WeightsMessage:
+        """The actor network as flat float32 numpy arrays, with the meta that `Policy.from_weights` needs.
+
+        `delivered`: the policy the run delivers instead of the one the actors explore with, which
+        differ only under policy_average (then the averaged actor)."""
+        actor = self.actor_average if delivered and self.actor_average is not None else self.actor
+        state = {name: tensor.detach().float().cpu().numpy().copy() for name, tensor in actor.state_dict().items()}
         meta = {"algo": self.name, "profile": self.config.profile, "hidden": list(self.config.hidden),
                 "obs_dim": self.obs_dim, "act_dim": self.act_dim,
                 "exploration_noise": self.config.exploration_noise, "num_updates": self.num_updates,
@@ -211,7 +222,10 @@ class Algorithm:
     # -- checkpoints ----------------------------------------------------------------------------
 
     def _modules(self) -> dict[str, nn.Module]:
-        return {"actor": self.actor, "qf": self.qf, "qf_target": self.qf_target}
+        modules = {"actor": self.actor, "qf": self.qf, "qf_target": self.qf_target}
+        if self.actor_average is not None:
+            modules["actor_average"] = self.actor_average
+        return modules
 
     def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor_optimizer": self.actor_optimizer, "qf_optimizer": self.qf_optimizer}
@@ -248,12 +262,14 @@ class Algorithm:
         if saved_norm != self.config.critic_layer_norm:
             raise ValueError(f"checkpoint critics have critic_layer_norm={saved_norm}, this learner's "
                              f"{self.config.critic_layer_norm}")
-        missing = [key for key in (*self._modules(), *self._optimizers(), "num_updates", "rng_state") if key not in state]
+        optional = {"actor_average"}  # a run that turns averaging on starts its average from the saved actor
+        missing = [key for key in (*self._modules(), *self._optimizers(), "num_updates", "rng_state")
+                   if key not in state and key not in optional]
         if missing:
             raise ValueError(f"checkpoint lacks {', '.join(missing)}")
         state = copy.deepcopy(state)
         for name, module in self._modules().items():
-            module.load_state_dict(state[name])
+            module.load_state_dict(state[name] if name in state else state["actor"])
         for name, optimizer in self._optimizers().items():
             optimizer.load_state_dict(state[name])
             for group in optimizer.param_groups:
@@ -306,6 +322,7 @@ class SAC(Algorithm):
         actor_loss = (alpha * log_pi - min_qf_pi).mean()
         actor_loss_value = _check_finite("SAC actor loss", actor_loss.item())
         self._step(self.actor_optimizer, actor_loss, list(self.actor.parameters()))
+        self._actor_stepped()
 
         # temperature: alpha falls while the entropy -log pi is above the target, rises below it
         alpha_loss = (-self.log_alpha.exp() * (log_pi.detach() + cfg.target_entropy)).mean()
@@ -378,6 +395,7 @@ class TD3(Algorithm):
                 actor_loss = -self.qf(obs, self.actor(obs), first_only=True).float().mean()
             metrics["actor_loss"] = _check_finite(f"{self.name.upper()} actor loss", actor_loss.item())
             self._step(self.actor_optimizer, actor_loss, list(self.actor.parameters()))
+            self._actor_stepped()
             polyak_update(self.actor_target.parameters(), self.actor.parameters(), cfg.tau)
             polyak_update(self.qf_target.parameters(), self.qf.parameters(), cfg.tau)
         return metrics

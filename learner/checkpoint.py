@@ -95,7 +95,7 @@ def save_checkpoint(
         "replay": replay.state_dict() if replay is not None else None,
         # the actor network alone, as actors receive it: evaluation rebuilds the policy from this
         # without importing the learner (the format: zenav.common.policy_file)
-        POLICY_KEY: policy_entry(algorithm.weights_message(int(counters.get("version", 0)))),
+        POLICY_KEY: policy_entry(algorithm.weights_message(int(counters.get("version", 0)), delivered=True)),
     }
     try:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -117,6 +117,14 @@ class AlgoConfig:
     """Updates over which per_beta rises to 1 (about the length of a small-profile run)."""
     per_eps: float = 1e-6
     """Added to |TD error| so no row's priority is zero (Ape-X and Schaul et al. use 1e-6)."""
+    policy_average: float = 0.0
+    """Polyak rate of an averaged copy of the actor, updated after every actor step: avg += rate * (actor - avg).
+
+    0 (the paper's, and the default) keeps no average. Above 0, the averaged actor is the policy the
+    run delivers (checkpoints' policy entry, snapshots, best.pt, the learning curve, `zenav eval` and
+    `zenav export`), while the actors keep exploring with the online one. Weight averaging of
+    iterates (Polyak and Juditsky 1992; Nikishin et al. 2018 for deep RL) damps the policy churn
+    between evaluations; 1 / rate is about the number of updates averaged over."""
     critic_layer_norm: bool = False
     """Layer norm (per-critic gain and shift) after each hidden layer of the critics, before the ReLU.
 
@@ -149,6 +157,8 @@ class AlgoConfig:
         for name in ("actor_lr", "critic_lr", "alpha_lr", "batch_size", "buffer_size", "policy_delay"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
+        if not 0.0 <= self.policy_average < 1.0:
+            raise ConfigError(f"policy_average must be in [0, 1) (0: off), got {self.policy_average}")
         if not (0.0 < self.tau <= 1.0 and 0.0 <= self.gamma <= 1.0):
             raise ConfigError(f"need 0 < tau <= 1 and 0 <= gamma <= 1, got tau={self.tau}, gamma={self.gamma}")
         for name in ("policy_noise", "noise_clip", "exploration_noise", "learning_starts", "threads"):

@@ -134,6 +134,8 @@ class Learner:
 
         self.version = 0
         self._published_updates = 0
+        self.delivered: WeightsMessage | None = None
+        """The newest published version of the policy the run delivers (what the learning curve evaluates)."""
         """`updates` when the current version's weights were taken."""
         """Policy version of the last weights published."""
         self.updates = 0
@@ -476,7 +478,11 @@ class Learner:
     # ---- outputs ---------------------------------------------------------------------------
 
     def publish_weights(self, version: int) -> None:
-        self.weights.publish(self.algorithm.weights_message(version))
+        msg = self.algorithm.weights_message(version)
+        self.weights.publish(msg)
+        # what the learning curve evaluates: the delivered policy (the averaged actor under policy_average)
+        self.delivered = (msg if getattr(self.algorithm, "actor_average", None) is None
+                          else self.algorithm.weights_message(version, delivered=True))
         self.version = version
         self._published_updates = self.updates
 
@@ -657,7 +663,7 @@ class Learner:
         self._next_snapshot_s = (math.floor(seconds / every) + 1) * every if every > 0 else math.inf
         if self.updates != self._published_updates:  # like a checkpoint: the weights get a version of their own
             self.publish_weights(self.version + 1)
-        msg = self.algorithm.weights_message(self.version)
+        msg = self.algorithm.weights_message(self.version, delivered=True)
         counters = {**self._counters(), "wall_time": time.time(), "run_seconds": seconds}
         # the update count in the name too: a resumed run's clock starts again at 0 and must not overwrite
         path = self.run_dir / "snapshots" / f"s{int(round(seconds)):06d}-u{self.updates:09d}.pt"

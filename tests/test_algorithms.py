@@ -294,3 +294,55 @@ def test_greedy_action_shapes(algo):
     assert actions.shape == (BATCH, ACT_DIM) and actions.dtype == np.float32
     assert np.all(np.abs(actions) <= 1.0)
     assert algorithm.greedy_action(make_batch().obs[0]).shape == (ACT_DIM,)
+
+
+# -- the averaged policy (policy_average) ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_the_averaged_actor_follows_each_actor_step_by_the_polyak_rate(algo):
+    rate = 0.25
+    algorithm = make_algorithm(small(algo, policy_average=rate))
+    start = {k: v.clone() for k, v in algorithm.actor.state_dict().items()}
+    assert all(torch.equal(start[k], v) for k, v in algorithm.actor_average.state_dict().items())  # starts at the actor
+    expected = dict(start)
+    delay = algorithm.config.policy_delay
+    for step in range(1, 2 * delay + 1):
+        algorithm.update(make_batch(step))
+        if step % delay == 0:  # TD3 moves its actor (and so the average) every policy_delay updates only
+            expected = {k: (1 - rate) * expected[k] + rate * algorithm.actor.state_dict()[k] for k in expected}
+        for k, v in algorithm.actor_average.state_dict().items():
+            torch.testing.assert_close(v, expected[k], rtol=0, atol=1e-6)
+    online, delivered = algorithm.weights_message(3), algorithm.weights_message(3, delivered=True)
+    assert all(np.array_equal(online.state[k], algorithm.actor.state_dict()[k].numpy()) for k in online.state)
+    assert all(np.allclose(delivered.state[k], expected[k].numpy(), atol=1e-6) for k in delivered.state)
+    assert not all(np.array_equal(online.state[k], delivered.state[k]) for k in online.state)
+    assert not algorithm.actor_average.training or not any(p.requires_grad for p in algorithm.actor_average.parameters())
+
+
+def test_without_averaging_the_delivered_policy_is_the_online_one():
+    algorithm = make_algorithm(small("sac"))
+    algorithm.update(make_batch(1))
+    assert algorithm.actor_average is None
+    online, delivered = algorithm.weights_message(1), algorithm.weights_message(1, delivered=True)
+    assert all(np.array_equal(online.state[k], delivered.state[k]) for k in online.state)
+
+
+def test_the_average_is_checkpointed_and_an_older_checkpoint_starts_it_at_the_actor():
+    averaged = make_algorithm(small("sac", policy_average=0.5))
+    for step in range(3):
+        averaged.update(make_batch(step))
+    restored = make_algorithm(small("sac", policy_average=0.5))
+    restored.load_state_dict(averaged.state_dict())
+    for a, b in zip(averaged.actor_average.parameters(), restored.actor_average.parameters()):
+        assert torch.equal(a, b)
+    plain = make_algorithm(small("sac"))
+    plain.update(make_batch(0))
+    turned_on = make_algorithm(small("sac", policy_average=0.5))
+    turned_on.load_state_dict(plain.state_dict())  # no actor_average saved: it starts at the saved actor
+    for a, b in zip(turned_on.actor_average.parameters(), plain.actor.parameters()):
+        assert torch.equal(a, b)
+    with pytest.raises(Exception, match="policy_average"):
+        small("sac", policy_average=1.0)
+    with pytest.raises(Exception, match="policy_average"):
+        small("sac", policy_average=-0.1)

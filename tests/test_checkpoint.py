@@ -37,7 +37,7 @@ class FakeAlgorithm:
     def state_dict(self) -> dict:
         return {"net": self.net.state_dict(), "num_updates": self.num_updates, "config": dataclasses.asdict(self.config)}
 
-    def weights_message(self, version: int) -> WeightsMessage:
+    def weights_message(self, version: int, delivered: bool = False) -> WeightsMessage:
         state = {k: v.detach().numpy().copy() for k, v in self.net.state_dict().items()}
         return WeightsMessage(version, state, {"algo": self.name, "obs_dim": 3, "act_dim": 2, "hidden": list(self.config.hidden)})
 

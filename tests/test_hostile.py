@@ -162,7 +162,7 @@ class CheapAlgorithm:
         self.num_updates += 1
         return {"loss": float(np.abs(batch.obs).mean())}
 
-    def weights_message(self, version: int) -> WeightsMessage:
+    def weights_message(self, version: int, delivered: bool = False) -> WeightsMessage:
         return WeightsMessage(version, {"w": np.zeros(1, np.float32)}, {"algo": self.name})
 
     def state_dict(self) -> dict:

@@ -56,7 +56,7 @@ class FakeAlgorithm:
         self.param += 1
         return {"qf1_loss": 1.0 / self.num_updates}
 
-    def weights_message(self, version: int) -> WeightsMessage:
+    def weights_message(self, version: int, delivered: bool = False) -> WeightsMessage:
         return WeightsMessage(version, {"param": self.param.numpy().copy()}, {"algo": self.name})
 
     def greedy_action(self, obs: np.ndarray) -> np.ndarray:
@@ -443,3 +443,37 @@ def test_policy_snapshots_follow_the_run_clock_and_load_like_a_checkpoint(tmp_pa
     obs = np.random.default_rng(0).uniform(0, 1, (4, OBS)).astype(np.float32)
     np.testing.assert_allclose(policy.act(obs, "greedy", np.random.default_rng(0)), algorithm.greedy_action(obs), atol=1e-6)
     assert policy.version == learner.version  # the snapshot's weights carry a version of their own
+
+
+def test_under_policy_averaging_snapshots_checkpoints_and_the_curve_get_the_average_and_actors_the_online_actor(tmp_path: Path):
+    from zenav.actors.evaluate import load_policy
+    from zenav.learner.algorithms import make_algorithm
+    from zenav.learner.config import algo_config
+
+    now = [100.0]
+    cfg = algo_config("sac", "small", hidden=(32, 32), batch_size=16, learning_starts=16, policy_average=0.2)
+    algorithm = make_algorithm(cfg, obs_dim=OBS, act_dim=ACT)
+    service = LearnerServiceConfig(snapshot_every_s=10, weights_every=2, checkpoint_every_s=0, log_every_s=1e9,
+                                   samples_per_insert=16)
+    stream, weights = FakeStream(), FakeWeights()
+    learner = Learner(cfg, service, algorithm, ReplayBuffer(1000, OBS, ACT), stream, weights, None, None,
+                      tmp_path, clock=lambda: now[0])
+    learner.start()
+    for _ in range(4):
+        now[0] += 4.0
+        stream.push("a", 0, batch(16))
+        learner.step()
+    learner.checkpoint()
+    snapshot = learner.snapshot()
+    online = {k: v.numpy() for k, v in algorithm.actor.state_dict().items()}
+    average = {k: v.numpy() for k, v in algorithm.actor_average.state_dict().items()}
+    assert not all(np.array_equal(online[k], average[k]) for k in online)
+    sent = weights.messages[-1]  # the actors explore with the online actor
+    assert all(np.array_equal(sent.state[k], online[k]) for k in online)
+    assert all(np.array_equal(learner.delivered.state[k], average[k]) for k in average)  # the learning curve's policy
+    obs = np.random.default_rng(0).uniform(0, 1, (4, OBS)).astype(np.float32)
+    with torch.inference_mode():
+        averaged_action = algorithm.actor_average.greedy(torch.from_numpy(obs)).numpy()
+    for path in (tmp_path / "latest.pt", snapshot):
+        policy, _ = load_policy(path)
+        np.testing.assert_allclose(policy.act(obs, "greedy", np.random.default_rng(0)), averaged_action, atol=1e-6)

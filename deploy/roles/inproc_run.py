@@ -52,7 +52,7 @@ def train_inproc(cfg: RunConfig, progress: bool | None = None) -> RunResult:
             def between_steps() -> None:
                 actor.step(credit_timeout=0.0)  # never block: the learner runs in this same thread
                 if evaluator is not None and evaluator.due(learner.env_steps) and learner.updates > 0:
-                    evaluator.run(parts.algorithm.weights_message(learner.version), learner.env_steps, parts.logger)
+                    evaluator.run(parts.algorithm.weights_message(learner.version, delivered=True), learner.env_steps, parts.logger)
                 now = time.monotonic()
                 if now - last_draw[0] > 0.5:
                     last_draw[0] = now
@@ -60,7 +60,7 @@ def train_inproc(cfg: RunConfig, progress: bool | None = None) -> RunResult:
 
             learner.run(stop, between_steps=between_steps, stop_reason=StopReason.INTERRUPTED)
         if evaluator is not None and learner.updates > 0:
-            evaluator.run(parts.algorithm.weights_message(learner.version), learner.env_steps, parts.logger)
+            evaluator.run(parts.algorithm.weights_message(learner.version, delivered=True), learner.env_steps, parts.logger)
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)

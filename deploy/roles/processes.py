@@ -70,18 +70,14 @@ class ActorProcessConfig:
 
 
 class _AnnotatingPublisher:
-    """Adds the run's env settings to every weights message (so remote actors need no config) and
-    keeps the newest message for the evaluation thread."""
+    """Adds the run's env settings to every weights message (so remote actors need no config)."""
 
     def __init__(self, inner: Any, extra_meta: dict[str, Any]) -> None:
         self.inner = inner
         self.extra_meta = extra_meta
-        self.latest: WeightsMessage | None = None
 
     def publish(self, msg: WeightsMessage) -> None:
-        msg = WeightsMessage(msg.version, msg.state, {**msg.meta, **self.extra_meta})
-        self.latest = msg
-        self.inner.publish(msg)
+        self.inner.publish(WeightsMessage(msg.version, msg.state, {**msg.meta, **self.extra_meta}))
 
     def close(self) -> None:
         self.inner.close()
@@ -142,7 +138,7 @@ def learner_main(pcfg: LearnerProcessConfig, stop: Any = None) -> int:
             evaluator.executor = eval_process_pool()
         status = lambda: learner_status(learner, stream, members, evaluator, out)  # noqa: E731
         server = StatusServer(session, cfg.name, status)  # zenav/<run>/status -> JSON
-        eval_thread = threading.Thread(target=_evaluate_periodically, args=(evaluator, weights, learner, logger, stop),
+        eval_thread = threading.Thread(target=_evaluate_periodically, args=(evaluator, learner, logger, stop),
                                        daemon=True, name="greedy-eval") if evaluator else None
         log.info("learner %s (%s) for run %s on %s", cfg.algo, cfg.profile, cfg.name, pcfg.zenoh.where())
         announcer = threading.Thread(target=credits.announce_until, args=(stop,), daemon=True, name="credits-keepalive")
@@ -164,9 +160,9 @@ def learner_main(pcfg: LearnerProcessConfig, stop: Any = None) -> int:
             announcer.join(timeout=5)
             if eval_thread:
                 eval_thread.join(timeout=60)
-            if evaluator is not None and learner.updates > 0 and weights.latest is not None and code == EXIT_OK:
+            if evaluator is not None and learner.updates > 0 and learner.delivered is not None and code == EXIT_OK:
                 try:
-                    evaluator.run(weights.latest, learner.env_steps, logger)
+                    evaluator.run(learner.delivered, learner.env_steps, logger)
                 except Exception:  # a broken evaluation process must not lose the final status
                     log.exception("final greedy evaluation failed")
             if evaluator is not None and evaluator.executor is not None:
@@ -197,12 +193,12 @@ def _unprocessed_rows(stream: Any) -> dict[str, int]:
     return rows
 
 
-def _evaluate_periodically(evaluator: Any, weights: _AnnotatingPublisher, learner: Any, logger: Any, stop: Any) -> None:
+def _evaluate_periodically(evaluator: Any, learner: Any, logger: Any, stop: Any) -> None:
     while not stop.is_set():
         time.sleep(0.5)
-        if evaluator.due(learner.env_steps) and weights.latest is not None and learner.updates > 0:
+        if evaluator.due(learner.env_steps) and learner.delivered is not None and learner.updates > 0:
             try:
-                evaluator.run(weights.latest, learner.env_steps, logger)
+                evaluator.run(learner.delivered, learner.env_steps, logger)
             except Exception:  # an evaluation bug must not kill training
                 log.exception("greedy evaluation failed")
                 evaluator.next_at = learner.env_steps + evaluator.every
