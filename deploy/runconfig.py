@@ -44,16 +44,14 @@ TABLE1_ALGO: dict[str, dict[str, Any]] = {
     "td3": {"prioritized": False}, "ddpg": {"prioritized": False},
 }
 """What `table1=True` pins unless the config names it: the small profile's fast SAC back to Table 1."""
-FAST_SAC_UPDATES_PER_ENV_STEP = 0.25
+FAST_SAC_UPDATES_PER_ENV_STEP = 0.5
 """`zenav train`'s default update-to-data ratio for SAC at the small profile (when [learner]
-samples_per_insert is not given): one update per four env steps, so the actor, which has cores to
-spare, feeds the learner more and fresher data (measured with `zenav bench solve`: one update per
-two env steps beat one per step, and one per four beat one per two in all three seeds of the
-5-minute screen, docs/results/solve/screen-5min/). Every other algorithm and profile keeps one
-update per env step unless the config says otherwise."""
-FAST_SAC_BUFFER_SIZE = 300_000
-"""The replay capacity that goes with it (unless [algo] buffer_size is given): four times the env
-steps per update would turn a 100 000-row buffer over every 25 000 updates, a few minutes here."""
+samples_per_insert is not given): one update per two env steps, so the actor, which has cores to
+spare, feeds the learner fresher data (measured with `zenav bench solve`, docs/results/solve/).
+One update per four env steps with a 300 000-row replay was ahead at 5 minutes (3 seeds,
+docs/results/solve/screen-5min/) but behind on validation at 10 minutes, `make train`'s budget
+(docs/results/solve/confirm-10min/), so the 10-minute default stays here. Every other algorithm
+and profile keeps one update per env step unless the config says otherwise."""
 
 
 @dataclass
@@ -251,7 +249,6 @@ def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | Non
     elif cfg.learner.samples_per_insert is None and cfg.profile == "small" and cfg.algo == "sac":
         batch = cfg.algo_config().batch_size
         cfg.learner = dataclasses.replace(cfg.learner, samples_per_insert=FAST_SAC_UPDATES_PER_ENV_STEP * batch)
-        cfg.algo_overrides = {"buffer_size": FAST_SAC_BUFFER_SIZE, **cfg.algo_overrides}
     validate_run_config(cfg)
     # one source of truth: the resolved values everywhere they are held, so config.json records what runs
     max_steps, max_seconds = cfg.budget()

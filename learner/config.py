@@ -15,8 +15,7 @@ Profiles:
 - ``small``: `zenav train`'s default, for quick local runs and tests: hidden (128, 128), batch 128,
   buffer 100_000, learning_starts 1_000. SAC there is the fast SAC `zenav bench solve` chose on the
   validation map: learning rates 1e-3 and prioritized replay (`_PER_PROFILE_ALGO`; the run adds one
-  update per four env steps and a 300 000-row replay, zenav.deploy.runconfig). TD3 and DDPG keep
-  Table 1's rates and uniform replay.
+  update per two env steps, zenav.deploy.runconfig). TD3 and DDPG keep Table 1's rates and uniform replay.
 
 Two "levers" from Ape-X, neither in the paper: `n_step` returns (default 1 everywhere) and
 `prioritized` replay (Ape-X's alpha 0.6, beta 0.4; on only for the small profile's SAC).

@@ -54,7 +54,7 @@ def test_bad_arguments_are_refused_with_a_reason(tmp_path: Path):
 
 def test_peer_gets_the_zenav_runs_network_batch_and_rates():
     settings = solve.peer_settings(["--hidden", "64,64", "--batch-size", "64"])
-    assert settings["hidden"] == [64, 64] and settings["batch_size"] == 64 and settings["buffer_size"] == 300_000  # the fast SAC default
+    assert settings["hidden"] == [64, 64] and settings["batch_size"] == 64 and settings["buffer_size"] == 100_000
     assert settings["lr"] == 1e-3 and settings["target_entropy"] == -3.0 and settings["map"] == "train"
     with pytest.raises(solve.SolveError, match="one learning rate"):
         solve.peer_settings(["--critic-lr", "3e-4"])

@@ -83,15 +83,14 @@ def test_procedural_maps_are_accepted_and_unknown_families_named(tmp_path) -> No
         load_run_config(None, map="procedural:caves")
 
 
-def test_the_fast_sac_default_is_one_update_per_four_env_steps_with_a_300k_replay_and_what_is_given_wins():
+def test_the_fast_sac_default_is_one_update_per_two_env_steps_and_what_is_given_wins():
     cfg = load_run_config(None)  # `zenav train` with nothing given: SAC, small profile
     algo = cfg.algo_config()
-    assert cfg.learner.samples_per_insert == 0.25 * algo.batch_size == 32.0
-    assert algo.buffer_size == 300_000 and algo.prioritized and algo.actor_lr == 1e-3
-    given = load_run_config(None, algo_flags={"buffer_size": 50_000}, learner_flags={"samples_per_insert": 64.0})
-    assert given.learner.samples_per_insert == 64.0 and given.algo_config().buffer_size == 50_000
+    assert cfg.learner.samples_per_insert == 0.5 * algo.batch_size == 64.0
+    assert algo.buffer_size == 100_000 and algo.prioritized and algo.actor_lr == 1e-3
+    given = load_run_config(None, algo_flags={"buffer_size": 300_000}, learner_flags={"samples_per_insert": 32.0})
+    assert given.learner.samples_per_insert == 32.0 and given.algo_config().buffer_size == 300_000
     assert load_run_config(None, algo="td3").learner.samples_per_insert is None  # TD3: one update per env step
-    assert load_run_config(None, algo="td3").algo_config().buffer_size == 100_000
     table1 = load_run_config(None, table1=True)  # `zenav experiment`: Table 1's SAC at the small profile
-    assert table1.learner.samples_per_insert is None and table1.algo_config().buffer_size == 100_000
+    assert table1.learner.samples_per_insert is None and table1.algo_config().actor_lr == 3e-4
     assert load_run_config(None, profile="paper").algo_config().buffer_size == 10**6
