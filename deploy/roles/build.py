@@ -99,7 +99,6 @@ def actor_config(cfg: RunConfig, actor_id: str, seed: int) -> ActorConfig:
                        steps_per_publish=cfg.steps_per_publish, env=cfg.env_config())
 
 
-
 def best_status(evaluator: GreedyEvaluator | None, run_dir: Path) -> dict[str, Any] | None:
     """The final status's `eval_best`: where the best policy on the evaluation map is kept, and how good it was."""
     if evaluator is None or evaluator.best is None:
