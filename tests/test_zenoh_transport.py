@@ -71,8 +71,22 @@ def make_weights(version: int) -> WeightsMessage:
     return WeightsMessage(version, state, {"algo": "sac", "hidden": [64]})
 
 
+def test_frames_decoded_while_the_stream_closes_are_counted_unprocessed_not_lost(sessions) -> None:
+    """The stopped learner's accounting (sent = received + unprocessed_at_stop): a frame whose drain
+    thread had counted it but not yet queued it when close() began still reaches the close's last
+    drain, and one that finds the queue full is counted as lost there (before, it vanished: a
+    loopback system test once saw 2 064 rows counted against 2 048 accounted for)."""
+    from zenav.deploy.roles.processes import _unprocessed_rows
 
-
+    learner, _ = sessions
+    stream = ZenohTransitionStream(learner, RUN, max_queued=2)
+    item = ("actor-x", 1, make_batch(16))
+    stream._put(item)  # queued while open
+    stream._closed.set()  # close() has begun ...
+    stream._put(item)  # ... a frame counted just before it still goes in while there is room
+    stream._put(item)  # ... and one that finds no room is counted, not dropped silently
+    assert stream.lost_at_close == {"actor-x": 16}
+    assert _unprocessed_rows(stream) == {"actor-x": 48}
 
 
 def test_liveliness_join_and_leave(sessions) -> None:

@@ -186,10 +186,12 @@ def _unprocessed_rows(stream: Any) -> dict[str, int]:
     rows: dict[str, int] = {}
     items = stream.drain()
     stream.close()
-    items += stream.drain()  # what the drain threads queued before they ended
+    items += stream.drain()  # what the drain threads queued before they ended, closing included
     for sender, _, payload in items:
         if hasattr(payload, "size"):
             rows[sender] = rows.get(sender, 0) + int(payload.size)
+    for sender, lost in getattr(stream, "lost_at_close", {}).items():  # decoded while closing, the queue full
+        rows[sender] = rows.get(sender, 0) + lost
     return rows
 
 

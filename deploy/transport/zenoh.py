@@ -239,6 +239,8 @@ class ZenohTransitionStream(BaseTransitionStream):
         super().__init__(run, auth=auth, **limits)
         self._queue: queue.Queue[StreamItem] = queue.Queue(maxsize=max_queued)
         self._closed = threading.Event()
+        self.lost_at_close: dict[str, int] = {}
+        """Transitions per sender decoded while the stream closed that found the queue full (not queued)."""
         self._drainers = [
             ChannelDrainer(f"ingest-{kind}", session.declare_subscriber(key, zenoh.handlers.FifoChannel(channel_capacity)),
                      lambda sample, kind=kind: self._on_sample(sample, kind))
@@ -256,6 +258,13 @@ class ZenohTransitionStream(BaseTransitionStream):
                 return
             except queue.Full:
                 continue
+        # closing: a frame already counted by its sender's stats still goes in, for the closer's last drain
+        # to count as unprocessed; only a full queue loses it, and then it is counted here instead
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            sender, _, payload = item
+            self.lost_at_close[sender] = self.lost_at_close.get(sender, 0) + int(getattr(payload, "size", 0))
 
     def drain(self, max_items: int | None = None, timeout: float = 0.0) -> list[StreamItem]:
         """Items validated since the last call; waits up to `timeout` seconds for the first one."""
