@@ -197,3 +197,28 @@ def test_find_dirs_sorts_eval_and_train_dirs(tmp_path: Path, three_configs: list
     with pytest.raises(ReportError, match="holds no evaluation"):
         find_dirs([tmp_path / "empty"])
 
+
+
+def test_trajectory_figure_colours_each_path_by_its_outcome(tmp_path: Path) -> None:
+    import cv2
+
+    from zenav.deploy.experiment.report_figures import OUTCOME_COLOURS, figure_trajectories
+    from zenav.deploy.experiment.report_inputs import EvalResult
+    from matplotlib.colors import to_rgb
+
+    def pixels(outcomes: str, colour: str) -> int:
+        out = tmp_path / f"{outcomes}-{colour}"
+        out.mkdir()
+        episodes = outcomes_to_episodes(outcomes, 60)
+        for i, episode in enumerate(episodes):  # paths far apart, each from its own start
+            episode["trajectory"]["y"] = [1.0 + 2.0 * i] * len(episode["trajectory"]["x"])
+        result = EvalResult(out, {"algo": "sac", "reward": "dense", "map": "sparse", "episodes": len(episodes)},
+                            episodes, label="SAC")
+        figure_trajectories(out / "fig.png", [result], "sparse")
+        rgb = cv2.imread(str(out / "fig.png"))[..., ::-1].astype(int)
+        target = (0.7 * np.array(to_rgb(OUTCOME_COLOURS[colour])) + 0.3) * 255  # drawn at alpha 0.7 over white
+        return int((np.abs(rgb - target).max(axis=-1) < 30).sum())
+
+    assert pixels("sc", "success") > 20 and pixels("sc", "collision") > 20
+    assert pixels("ss", "collision") == 0 and pixels("cc", "success") == 0
+    assert pixels("ts", "timeout") > 20

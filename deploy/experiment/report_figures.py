@@ -113,6 +113,8 @@ def _load_nav_map(map_name: str) -> tuple[Any, str]:
 def figure_trajectories(path: Path, results: list[EvalResult], map_name: str) -> str:
     """One panel per config, every episode's path over the map, coloured by outcome; returns a note."""
     plt = _plt()
+    from matplotlib.collections import LineCollection
+
     nav_map, note = _load_nav_map(map_name)
     columns = min(3, len(results))
     rows = math.ceil(len(results) / columns)
@@ -126,17 +128,31 @@ def figure_trajectories(path: Path, results: list[EvalResult], map_name: str) ->
             xmin, ymin, xmax, ymax = nav_map.bounds
             ax.set_xlim(xmin, xmax)
             ax.set_ylim(ymin, ymax)
+        # one collection per outcome and one marker set each, not an artist per episode (64 per panel)
+        paths: dict[str, list[np.ndarray]] = {}
+        tracks: list[np.ndarray] = []
+        goals: list[tuple[float, float]] = []
+        starts: dict[tuple[float, float], None] = {}
         for episode in result.episodes:
             trajectory = episode.get("trajectory") or {}
             if trajectory.get("x") and trajectory.get("y"):
-                ax.plot(trajectory["x"], trajectory["y"], color=OUTCOME_COLOURS[episode["outcome"]], linewidth=0.7, alpha=0.7)
+                paths.setdefault(episode["outcome"], []).append(np.column_stack([trajectory["x"], trajectory["y"]]))
             movers = episode.get("movers") or {}  # the moving obstacles' tracks, thin purple
-            for mx, my in zip(movers.get("x", []), movers.get("y", [])):
-                ax.plot(mx, my, color="tab:purple", linewidth=0.4, alpha=0.5)
+            tracks += [np.column_stack([mx, my]) for mx, my in zip(movers.get("x", []), movers.get("y", []))]
             if episode.get("goal") is not None:
-                ax.plot(*episode["goal"][:2], marker="*", color="tab:blue", markersize=4)
+                goals.append((float(episode["goal"][0]), float(episode["goal"][1])))
             if episode.get("start") is not None:
-                ax.plot(*episode["start"][:2], marker="^", color="black", markersize=6)
+                starts[(float(episode["start"][0]), float(episode["start"][1]))] = None
+        for outcome, lines in paths.items():
+            ax.add_collection(LineCollection(lines, colors=OUTCOME_COLOURS[outcome], linewidths=0.7, alpha=0.7))
+        if tracks:
+            ax.add_collection(LineCollection(tracks, colors="tab:purple", linewidths=0.4, alpha=0.5))
+        if goals:
+            ax.plot(*np.array(goals).T, linestyle="none", marker="*", color="tab:blue", markersize=4)
+        if starts:
+            ax.plot(*np.array(list(starts)).T, linestyle="none", marker="^", color="black", markersize=6)
+        if nav_map is None:  # collections do not move the limits by themselves
+            ax.autoscale_view()
         counts = result.summary["counts"]
         ax.set_title(f"{result.label}: {counts['success']} ok / {counts['collision']} hit / {counts['timeout']} t.o.", fontsize=9)
         ax.set_aspect("equal", adjustable="box")

@@ -87,6 +87,18 @@ def mean(scores: Any) -> float:
     return float(np.mean(_matrix(scores)))
 
 
+def _iqm_rows(values: np.ndarray) -> np.ndarray:
+    """`iqm` of each row of a (reps, n) array at once: trim int(0.25 n) sorted values at each end, mean the rest."""
+    n = values.shape[1]
+    cut = int(0.25 * n)
+    return np.sort(values, axis=1)[:, cut:n - cut].mean(axis=1)
+
+
+_ROW_STATISTICS: dict[Callable[[np.ndarray], float], Callable[[np.ndarray], np.ndarray]] = {
+    iqm: _iqm_rows, mean: lambda values: values.mean(axis=1)}
+"""Statistics the bootstrap evaluates on all resamples in one numpy call (pooled over runs and tasks)."""
+
+
 def _stratified_indices(rng: np.random.Generator, runs: int, tasks: int, reps: int) -> np.ndarray:
     """(reps, runs, tasks) row indices: per resample and task, `runs` draws of a run with replacement."""
     return rng.integers(0, runs, size=(reps, runs, tasks))
@@ -114,7 +126,8 @@ def stratified_bootstrap(scores: Any, statistic: Callable[[np.ndarray], float] =
     rng = np.random.default_rng(seed)
     idx = _stratified_indices(rng, runs, tasks, reps)
     resampled = np.take_along_axis(arr[None, :, :], idx, axis=1)  # (reps, runs, tasks)
-    values = np.array([statistic(m) for m in resampled])
+    rows = _ROW_STATISTICS.get(statistic)
+    values = rows(resampled.reshape(reps, -1)) if rows else np.array([statistic(m) for m in resampled])
     lo, hi = _percentile_interval(values, confidence)
     return {"point": float(statistic(arr)), "lo": lo, "hi": hi, "reps": reps}
 
@@ -159,11 +172,17 @@ def probability_of_improvement(x: Any, y: Any, reps: int = DEFAULT_REPS, confide
     if a.shape[1] != b.shape[1]:
         raise ValueError(f"x and y must have the same tasks, got {a.shape[1]} and {b.shape[1]} columns")
     rng = np.random.default_rng(seed)
+    ia, ib = np.empty((reps, *a.shape), np.int64), np.empty((reps, *b.shape), np.int64)
+    for r in range(reps):  # the draws in their original order, so a seed gives the interval it always gave
+        ia[r] = rng.integers(0, a.shape[0], size=a.shape)
+        ib[r] = rng.integers(0, b.shape[0], size=b.shape)
     values = np.empty(reps)
-    for r in range(reps):
-        ia = rng.integers(0, a.shape[0], size=a.shape)
-        ib = rng.integers(0, b.shape[0], size=b.shape)
-        values[r] = _poi(np.take_along_axis(a, ia, axis=0), np.take_along_axis(b, ib, axis=0))
+    chunk = max(1, 4_000_000 // (a.size * b.shape[0]))  # resamples per numpy call, a few tens of MB at most
+    for start in range(0, reps, chunk):
+        xa = np.take_along_axis(a[None], ia[start:start + chunk], axis=1)  # (r, n, tasks)
+        xb = np.take_along_axis(b[None], ib[start:start + chunk], axis=1)  # (r, m, tasks)
+        diff = xa[:, :, None, :] - xb[:, None, :, :]  # (r, n, m, tasks)
+        values[start:start + chunk] = ((diff > 0) + 0.5 * (diff == 0)).mean(axis=(1, 2)).mean(axis=1)
     lo, hi = _percentile_interval(values, confidence)
     return {"point": _poi(a, b), "lo": lo, "hi": hi, "reps": reps}
 
