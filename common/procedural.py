@@ -9,7 +9,11 @@ Select them like a map: `map = "procedural:<family>"` (`procedural` alone is `mi
   0.9-1.4 m wide in every wall between neighbouring rooms, and a small piece of furniture in some;
 - `narrow`: two or three partitions across the map, each passable through one gap of
   `narrow_width` to `narrow_width` + 0.4 m only, with a few posts away from the gaps;
-- `mixed`: one of the four above, uniformly, per episode.
+- `mixed`: one of the four above, uniformly, per episode;
+- a list joined by `+`, e.g. `procedural:scattered+rooms`: one of the listed families, uniformly
+  over the list, per episode; naming a family twice doubles its share
+  (`procedural:scattered+scattered+rooms+rooms+aisles+narrow` is a third each of scattered worlds
+  and rooms, a sixth each of aisles and narrow passages).
 
 Every world is a native zenav map (common/maps.py), so the simulator ray-casts and collides
 against its exact geometry. Rooms and narrow passages are connected by construction (a doorway in
@@ -34,22 +38,32 @@ SIZE = 10.0
 
 
 def parse(map_name: str) -> str | None:
-    """The family of a `procedural[:family]` map name, or None for any other map name."""
+    """The family (or `+` list of families) of a `procedural[:family]` map name, None for any other map name."""
     text = str(map_name)
     if text == PREFIX:
         return MIXED
     if not text.startswith(PREFIX + ":"):
         return None
     family = text[len(PREFIX) + 1:]
+    if "+" in family:
+        unknown = [name for name in family.split("+") if name not in FAMILIES]
+        if unknown:
+            raise ValueError(f"unknown procedural family {unknown[0]!r} in the list {family!r}; a list joins "
+                             f"{', '.join(FAMILIES)} with '+'")
+        return family
     if family not in FAMILIES + (MIXED,):
-        raise ValueError(f"unknown procedural family {family!r}; choose one of {', '.join(FAMILIES + (MIXED,))}")
+        raise ValueError(f"unknown procedural family {family!r}; choose one of {', '.join(FAMILIES + (MIXED,))} "
+                         f"or join families with '+'")
     return family
 
 
 def generate(family: str, rng: np.random.Generator, narrow_width: float = 0.8) -> NavMap:
-    """One world of `family` (mixed draws the family first); its name says which family it is."""
+    """One world of `family` (mixed, or a `+` list, draws the family first); its name says which family it is."""
     if family == MIXED:
         family = FAMILIES[int(rng.integers(len(FAMILIES)))]
+    elif "+" in family:
+        listed = family.split("+")
+        family = listed[int(rng.integers(len(listed)))]
     build = {"scattered": _scattered, "aisles": _aisles, "rooms": _rooms, "narrow": _narrow}[family]
     data: dict[str, Any] = {"zenav_map": 1, "name": f"{PREFIX}:{family}", "bounds": [0.0, 0.0, SIZE, SIZE],
                             "walls": [], "rectangles": [], "circles": []}

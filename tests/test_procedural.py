@@ -22,6 +22,20 @@ def test_map_names_select_a_family():
         procedural.parse("procedural:caves")
     with pytest.raises(ValueError, match="procedural_narrow_width"):
         EnvConfig(map="procedural:narrow", procedural_narrow_width=0.4).validate()
+    assert procedural.parse("procedural:rooms+scattered+rooms") == "rooms+scattered+rooms"
+    for bad in ("procedural:rooms+caves", "procedural:rooms+mixed", "procedural:rooms+"):
+        with pytest.raises(ValueError, match="in the list"):
+            procedural.parse(bad)
+
+
+def test_a_family_list_draws_each_listed_family_by_its_share():
+    rng = np.random.default_rng(0)
+    names = [procedural.generate("rooms+rooms+narrow", rng).name for _ in range(600)]
+    assert set(names) == {"procedural:rooms", "procedural:narrow"}
+    assert abs(names.count("procedural:rooms") / 600 - 2 / 3) < 0.06  # 2/3 +- about 3 standard errors
+    batch = NavBatch(EnvConfig(map="procedural:scattered+aisles"), 16)
+    batch.reset(np.arange(16), np.random.default_rng(1))
+    assert {batch.map_of(i).name for i in range(16)} == {"procedural:scattered", "procedural:aisles"}
 
 
 @pytest.mark.parametrize("family", procedural.FAMILIES)
