@@ -158,3 +158,25 @@ def test_matches_rliable_when_installed():
     taus = np.linspace(0, 1, 11)
     profiles, _ = rly.create_performance_profile({"x": x}, taus, reps=10)
     assert ss.performance_profile(x, taus, reps=10)["point"] == pytest.approx(profiles["x"])
+
+
+def test_vectorised_bootstraps_equal_the_resample_by_resample_definition():
+    """The one-call IQM/mean over all resamples and the chunked probability of improvement give exactly
+    what evaluating each resample on its own gives, from the same draws."""
+    rng = np.random.default_rng(5)
+    for runs, tasks in ((3, 1), (5, 3), (8, 2)):
+        scores = rng.integers(0, 65, (runs, tasks)) / 64
+        for statistic, fn in ((ss.iqm, ss.iqm_interval), (ss.mean, ss.mean_interval)):
+            one_by_one = ss.stratified_bootstrap(scores, lambda m, f=statistic: f(m), reps=400, seed=3)
+            assert fn(scores, reps=400, seed=3) == one_by_one
+    x, y = rng.integers(0, 65, (4, 3)) / 64, rng.integers(0, 65, (6, 3)) / 64
+    draws = np.random.default_rng(9)
+    values = []
+    for _ in range(300):  # the definition: per resample, runs of x and of y drawn within each task
+        xa = np.take_along_axis(x, draws.integers(0, 4, size=x.shape), axis=0)
+        yb = np.take_along_axis(y, draws.integers(0, 6, size=y.shape), axis=0)
+        values.append(np.mean([np.mean((xa[:, t, None] > yb[None, :, t]) + 0.5 * (xa[:, t, None] == yb[None, :, t]))
+                               for t in range(3)]))
+    lo, hi = np.percentile(values, [2.5, 97.5])
+    out = ss.probability_of_improvement(x, y, reps=300, seed=9)
+    assert out["lo"] == pytest.approx(lo, abs=1e-12) and out["hi"] == pytest.approx(hi, abs=1e-12)
