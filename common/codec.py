@@ -42,6 +42,9 @@ DTYPES: dict[str, np.dtype] = {
     for name in ("float16", "float32", "float64", "bool", "int8", "int16", "int32", "int64", "uint8", "uint16", "uint32", "uint64")
 }
 """The only dtypes a frame may carry, always little-endian on the wire."""
+_WIRE_NAMES = {wire: name for name, wire in DTYPES.items()}
+_WIRE_OF: dict[np.dtype, np.dtype] = {}
+"""dtype -> its wire dtype, filled as dtypes are met (numpy's dtype.name costs microseconds per call)."""
 
 MAX_NDIM = 8
 MAX_SEQ = 2**63 - 1
@@ -115,11 +118,15 @@ _HOST = socket.gethostname()
 def _array(arr: np.ndarray, dtype: np.dtype | None = None) -> dict[str, Any]:
     """An array as {dtype, shape, data}; contiguous arrays are packed from their buffer without a copy."""
     arr = np.asarray(arr)
-    wire = DTYPES.get((dtype or arr.dtype).name)
+    given = np.dtype(dtype) if dtype is not None else arr.dtype
+    wire = _WIRE_OF.get(given)
     if wire is None:
-        raise ValueError(f"dtype {arr.dtype} is not one the codec carries ({', '.join(DTYPES)})")
+        wire = DTYPES.get(given.name)
+        if wire is None:
+            raise ValueError(f"dtype {arr.dtype} is not one the codec carries ({', '.join(DTYPES)})")
+        _WIRE_OF[given] = wire
     arr = np.ascontiguousarray(arr, dtype=wire)
-    return {"dtype": wire.name, "shape": list(arr.shape), "data": memoryview(arr).cast("B")}
+    return {"dtype": _WIRE_NAMES[wire], "shape": list(arr.shape), "data": memoryview(arr).cast("B")}
 
 
 def _frame(kind: str, run: str, sender: str, seq: int, policy_version: int, body: Any,
@@ -334,7 +341,7 @@ _OPTIONAL_TRANSITION_FIELDS = {
 
 def _transition_array(raw: Any, name: str, dtype_name: str, tail: tuple[int, ...]) -> np.ndarray:
     arr = _decode_array(raw, name)
-    if arr.dtype.name != dtype_name:
+    if arr.dtype != DTYPES[dtype_name]:  # a wire dtype: little-endian, so equal exactly when the names are
         raise FrameError(WRONG_DTYPE, f"{name} is {arr.dtype.name}, expected {dtype_name}")
     if arr.ndim != 1 + len(tail) or arr.shape[1:] != tail:
         raise FrameError(WRONG_DIMS, f"{name} has shape {arr.shape}, expected (N, {', '.join(map(str, tail))})".replace(", )", ")"))
