@@ -59,10 +59,8 @@ def parse(map_name: str) -> str | None:
 
 def generate(family: str, rng: np.random.Generator, narrow_width: float = 0.8) -> NavMap:
     """One world of `family` (mixed, or a `+` list, draws the family first); its name says which family it is."""
-    if family == MIXED:
-        family = FAMILIES[int(rng.integers(len(FAMILIES)))]
-    elif "+" in family:
-        listed = family.split("+")
+    if family == MIXED or "+" in family:  # mixed is the list of all four
+        listed = FAMILIES if family == MIXED else family.split("+")
         family = listed[int(rng.integers(len(listed)))]
     build = {"scattered": _scattered, "aisles": _aisles, "rooms": _rooms, "narrow": _narrow}[family]
     data: dict[str, Any] = {"zenav_map": 1, "name": f"{PREFIX}:{family}", "bounds": [0.0, 0.0, SIZE, SIZE],

@@ -182,7 +182,7 @@ def learner_main(pcfg: LearnerProcessConfig, stop: Any = None) -> int:
 
 
 def _unprocessed_rows(stream: Any) -> dict[str, int]:
-    """Close the stream and count, per actor, the transitions it had decoded that the stopped learner never took."""
+    """Close the (Zenoh) stream and count, per actor, the transitions it had decoded that the stopped learner never took."""
     rows: dict[str, int] = {}
     items = stream.drain()
     stream.close()
@@ -190,7 +190,7 @@ def _unprocessed_rows(stream: Any) -> dict[str, int]:
     for sender, _, payload in items:
         if hasattr(payload, "size"):
             rows[sender] = rows.get(sender, 0) + int(payload.size)
-    for sender, lost in getattr(stream, "lost_at_close", {}).items():  # decoded while closing, the queue full
+    for sender, lost in stream.lost_at_close.items():  # decoded while closing, the queue full
         rows[sender] = rows.get(sender, 0) + lost
     return rows
 
