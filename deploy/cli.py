@@ -167,6 +167,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-env", dest="eval_env", action="append", type=key_values, default=[], metavar="KEY=VALUE",
                    help="every test-map evaluation with this env setting instead of the checkpoint's (repeatable), e.g. "
                         "accel_limits=true; a rerun with other values redoes the evaluations only")
+    p.add_argument("--test-policy", dest="test_policy", choices=["final", "best"], default="final",
+                   help="the policy the test maps evaluate: final (latest.pt, default) or best (best.pt, the learning "
+                        "curve's best on the validation map: early stopping chosen on validation); a rerun with the "
+                        "other value redoes the evaluations only")
     p.add_argument("--listen", metavar="ENDPOINT",
                    help="the learners' Zenoh endpoint, e.g. tcp/127.0.0.1:7460: a second experiment on the same machine "
                         "(other configs, same --data) needs a port of its own; not part of the results' settings")
@@ -427,7 +431,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         seeds_for=tuple(pairs) + tuple(plan_pairs), data=Path(args.data) if args.data else None,
         profile=args.profile, minutes=args.minutes, steps=args.steps, episodes=args.episodes, config=args.config, transport=args.transport, actors=args.actors,
         listen=args.listen, train_map=args.train_map, eval_maps=tuple(args.eval_maps),
-        eval_env=tuple(sorted(parse_env_overrides(args.eval_env).items())),
+        eval_env=tuple(sorted(parse_env_overrides(args.eval_env).items())), test_policy=args.test_policy,
     )
     report = run_experiment(spec)
     print(f"{'data (zenav report --from-data builds its report)' if report.is_dir() else 'report'}: {report}")

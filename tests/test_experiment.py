@@ -14,6 +14,7 @@ from tiny_config import tiny_toml
 
 from zenav.deploy.cli import main
 from zenav.deploy.experiment.grid import EVAL_MAPS, MANIFEST, ExperimentError, ExperimentSpec, run_experiment
+from zenav.common.policy_file import read_checkpoint
 from zenav.learner.checkpoint import load_checkpoint
 
 pytestmark = pytest.mark.timeout(240)
@@ -147,6 +148,44 @@ def test_another_train_map_and_test_maps_added_by_a_rerun(toml, tmp_path) -> Non
         run_experiment(dataclasses.replace(spec, train_map="train"))
     with pytest.raises(ExperimentError, match="no-such-map"):
         run_experiment(dataclasses.replace(spec, eval_maps=("no-such-map",)))
+
+
+def test_the_policy_chosen_on_validation_is_tested_by_a_rerun(tmp_path, capsys) -> None:
+    toml = tmp_path / "curve.toml"  # a learning curve on the validation map, so the run keeps a best.pt
+    toml.write_text(TINY_TOML.replace("eval_every_steps = 0", "eval_every_steps = 100"))
+    out = tmp_path / "best"
+    spec = tiny_spec(out, toml, algos=("sac",), rewards=("dense",), seeds=(0,), eval_maps=("cluttered",))
+    run_experiment(spec)
+    final_episodes = out / "eval" / "cluttered" / "sac-dense-s0" / "episodes.json"
+    first = final_episodes.stat().st_mtime_ns
+    run_experiment(dataclasses.replace(spec, test_policy="best"))  # evaluations redone from best.pt, training not
+    entry = manifest(out)["configs"]["sac-dense-s0"]
+    record = entry["evals"]["cluttered"]
+    best = read_checkpoint(out / "runs" / "sac-dense-s0" / "best.pt")
+    assert entry["attempts"] == 1 and record["dir"] == "eval/cluttered/sac-dense-s0-best"
+    assert record["policy"] == "best" and record["policy_version"] == best["policy"]["version"]
+    assert record["chosen_at_env_steps"] == best["counters"]["evaluated_at_env_steps"] > 0
+    assert record["chosen_success_rate"] == best["counters"]["eval_success_rate"]
+    meta = json.loads((out / record["dir"] / "meta.json").read_text())
+    assert meta["checkpoint"].endswith("best.pt") and meta["episodes"] == 4
+    assert final_episodes.stat().st_mtime_ns == first  # the final checkpoint's evaluation is kept on disk
+    summary = json.loads((out / "data" / "sac-dense-s0" / "summary.json").read_text())
+    assert summary["test_policy"] == "best" and summary["evals"]["cluttered"]["policy"] == "best"
+    files = mtimes(out)
+    run_experiment(dataclasses.replace(spec, test_policy="best"))  # current: nothing redone
+    assert mtimes(out) == files
+    run_experiment(spec)  # back to the final checkpoint: evaluated again, the data says so
+    record = manifest(out)["configs"]["sac-dense-s0"]["evals"]["cluttered"]
+    assert "policy" not in record and record["dir"] == "eval/cluttered/sac-dense-s0"
+    assert "test_policy" not in json.loads((out / "data" / "sac-dense-s0" / "summary.json").read_text())
+    with pytest.raises(ExperimentError, match="test policy"):
+        run_experiment(dataclasses.replace(spec, test_policy="median"))
+    (out / "runs" / "sac-dense-s0" / "best.pt").unlink()  # as for a run without a learning curve
+    capsys.readouterr()
+    run_experiment(dataclasses.replace(spec, test_policy="best"))
+    entry = manifest(out)["configs"]["sac-dense-s0"]
+    assert "no best.pt" in entry["error"] and "eval_every_steps = 0" in entry["error"] and entry["attempts"] == 1
+    assert "evaluation FAILED" in capsys.readouterr().out  # the reason given, nothing retrained
 
 
 def test_a_config_whose_compact_data_matches_is_not_trained_again(experiment, toml, tmp_path) -> None:

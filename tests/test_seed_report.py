@@ -192,13 +192,17 @@ def test_algorithms_are_compared_within_each_reward():
     assert by[("td3", "ddpg")]["p"] == pytest.approx(0.25)  # 0.5 ties 0.5 (1/2), 0.25 loses: (0.5 + 0) / 2
 
 
-def _world_data(folder: Path, train_map: str, outcomes: dict[int, str], finals: dict[int, float]) -> None:
+def _world_data(folder: Path, train_map: str, outcomes: dict[int, str], finals: dict[int, float],
+                chosen: dict[int, tuple[int, float]] | None = None) -> None:
     from zenav.deploy.experiment.seed_data import write_run_data
 
     for seed, text in outcomes.items():
         episodes = outcomes_to_episodes(text, 20)
+        record = {"episodes": len(text), "env_overrides": {"accel_limits": True}}
+        if chosen:  # tested with --test-policy best
+            record.update(policy="best", chosen_at_env_steps=chosen[seed][0], chosen_success_rate=chosen[seed][1])
         summary = {"name": f"sac-dense-s{seed}", "algo": "sac", "reward": "dense", "seed": seed, "train_map": train_map,
-                   "evals": {"cluttered": {"episodes": len(text), "env_overrides": {"accel_limits": True}}}}
+                   "evals": {"cluttered": record}, **({"test_policy": "best"} if chosen else {})}
         metrics = folder / f"m{seed}.jsonl"
         folder.mkdir(parents=True, exist_ok=True)
         metrics.write_text(json.dumps({"step": 1000, "eval/success_rate": 0.1}) + "\n"
@@ -209,7 +213,8 @@ def _world_data(folder: Path, train_map: str, outcomes: dict[int, str], finals: 
 
 def test_training_worlds_compared_from_their_data_folders(tmp_path, capsys):
     _world_data(tmp_path / "train", "train", {0: "sscc", 1: "sctt"}, {0: 0.5, 1: 0.25})
-    _world_data(tmp_path / "proc", "procedural:mixed", {0: "ssss", 1: "sssc", 2: "ssct"}, {0: 1.0, 1: 0.75, 2: 0.5})
+    _world_data(tmp_path / "proc", "procedural:mixed", {0: "ssss", 1: "sssc", 2: "ssct"}, {0: 1.0, 1: 0.75, 2: 0.5},
+                chosen={0: (2000, 1.0), 1: (1000, 0.875), 2: (2000, 0.5)})
     out = tmp_path / "worlds"
     assert main(["report", "--worlds", f"train={tmp_path / 'train'}", "--worlds", f"procedural={tmp_path / 'proc'}",
                  "--out", str(out), "--reps", "200"]) == 0
@@ -226,6 +231,9 @@ def test_training_worlds_compared_from_their_data_folders(tmp_path, capsys):
     text = (out / "worlds.md").read_text()
     assert '| procedural | cluttered | {"accel_limits": true} | 4 | 3 | 75.00% [' in text
     assert (out / "figures" / "worlds.png").is_file() and "| procedural | procedural:mixed |" in text
+    assert validation["train"]["tested_policy"] == "final" and validation["procedural"]["chosen_env_steps"] == [2000, 1000, 2000]
+    assert "| 3 | 75.00% [" in text and "| best: 100.00% at 2,000, 87.50% at 1,000, 50.00% at 2,000 |" in text
+    assert "| 2 | 37.50% [" in text and "| 0/2 | final |" in text  # train: two seeds, the last checkpoint tested
     assert main(["report", "--worlds", f"x={tmp_path / 'nothing'}", "--out", str(out)]) == 2
     assert "not a directory" in capsys.readouterr().err
 

@@ -2,12 +2,15 @@
 
 Every config trains on the `train` map (`train_map`: any other map, e.g. `procedural:mixed`) with the
 same settings (profile, budget, shared TOML), its greedy learning curve on `validation`; each finished
-checkpoint is then evaluated once on the unseen test maps (`eval_maps`: sparse, cluttered, rooms by
-default), and one report covers them all. The layout under `out/`:
+config's policy is then evaluated once on the unseen test maps (`eval_maps`: sparse, cluttered, rooms by
+default), and one report covers them all. Which policy (`test_policy`): `final`, the last checkpoint
+(latest.pt), or `best`, the one the learning curve rated highest on the validation map (best.pt: early
+stopping decided on validation alone, never on a test map). The layout under `out/`:
 
     experiment.json                       the manifest: settings and each config's state (resumable)
     runs/<algo>-<reward>-s<seed>/         training run dirs (latest.pt, metrics.jsonl, final_status.json)
-    eval/<map>/<algo>-<reward>-s<seed>/   evaluation dirs (episodes.json, summary.json, meta.json)
+    eval/<map>/<algo>-<reward>-s<seed>/   evaluation dirs (episodes.json, summary.json, meta.json); -best
+                                          after the name for test_policy best
     report/report.md                      experiment/report.py: write_report + the sections across training seeds
     report/seeds.md                       experiment/seed_report.py alone (seed_*.csv/.json, figures/profile_*.png)
     data/<algo>-<reward>-s<seed>/         compact, committable data (experiment/seed_data.py), per config as it
@@ -71,6 +74,8 @@ EVAL_SEED = 0
 TRANSPORTS = ("zenoh", "inproc")
 MANIFEST = "experiment.json"
 MANIFEST_VERSION = 1
+TEST_POLICIES = ("final", "best")
+"""Which policy of a trained config the test maps evaluate: its last checkpoint, or best.pt (chosen on validation)."""
 MIN_RESUME_SECONDS = 1.0
 """A minutes budget with less than this left counts as spent."""
 
@@ -128,6 +133,11 @@ class ExperimentSpec:
     """Env settings every test-map evaluation uses instead of the checkpoint's (`zenav eval --env`), e.g.
     (("accel_limits", True),): every policy driven with the robot's acceleration limits. Recorded with each
     evaluation; a rerun with other values redoes the evaluations, not the training."""
+    test_policy: str = "final"
+    """The policy the test maps evaluate: "final" (latest.pt, the end of the budget) or "best" (best.pt, the
+    learning curve's highest success on the validation map, the latest among equals: early stopping chosen
+    on validation). Like eval_env, not a setting a rerun must repeat: a rerun with the other value redoes
+    the evaluations (into eval/<map>/<name>-best for best), not the training."""
     listen: str | None = None
     """The learners' Zenoh endpoint (zenoh transport); None: the TOML's or the default. Not a setting of
     the results: two experiments on one machine (disjoint configs, one data folder) need two ports."""
@@ -162,6 +172,8 @@ class ExperimentSpec:
             raise ExperimentError(f"actors must be >= 1, got {self.actors}")
         if self.episodes < 1:
             raise ExperimentError(f"episodes must be >= 1, got {self.episodes}")
+        if self.test_policy not in TEST_POLICIES:
+            raise ExperimentError(f"unknown test policy {self.test_policy!r}; choose from {', '.join(TEST_POLICIES)}")
         from zenav.common.maps import load_map
 
         if not self.eval_maps:
@@ -436,12 +448,43 @@ def train_config(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) -> bo
     return True
 
 
+class TestedPolicy(NamedTuple):
+    """The policy file a config's test maps evaluate, and what the manifest records of it."""
+
+    path: Path
+    version: int
+    record: dict[str, Any]
+    """Added to each evaluation record: {} for the final checkpoint; for best.pt, policy "best" and when
+    (env steps) and how well (success rate) the learning curve rated it on the validation map."""
+
+
+def tested_policy(spec: ExperimentSpec, entry: dict[str, Any]) -> TestedPolicy:
+    """The final checkpoint or the run's best.pt (spec.test_policy); ExperimentError if best.pt is missing."""
+    out = Path(spec.out)
+    if spec.test_policy == "final":
+        return TestedPolicy(out / entry["checkpoint"], int(entry["policy_version"]), {})
+    path = out / entry["run_dir"] / "best.pt"
+    if not path.is_file():
+        raise ExperimentError(f"{path.parent}: no best.pt, so --test-policy best has no policy to test (the learning curve "
+                              "never ran: [run] eval_every_steps = 0?)")  # fmt: skip
+    counters, version = _checkpoint_counters(path)
+    if counters.get("eval_map") != LEARNING_CURVE_MAP or "eval_success_rate" not in counters:
+        raise ExperimentError(f"{path}: chosen on {counters.get('eval_map')!r}, not on the validation map "
+                              f"{LEARNING_CURVE_MAP!r}; --test-policy best tests only a policy chosen there")  # fmt: skip
+    return TestedPolicy(path, version, {"policy": "best", "chosen_at_env_steps": int(counters.get("evaluated_at_env_steps", 0)),
+                                        "chosen_success_rate": float(counters["eval_success_rate"])})  # fmt: skip
+
+
 def _eval_is_current(out: Path, entry: dict[str, Any], map_name: str, episodes: int,
-                     eval_env: dict[str, Any] | None = None) -> bool:
+                     eval_env: dict[str, Any] | None = None, tested: TestedPolicy | None = None) -> bool:
     from zenav.deploy.experiment.report_inputs import ReportError, load_eval_dir
 
     record = entry["evals"].get(map_name)
-    if not record or record.get("episodes") != episodes or record.get("policy_version") != entry.get("policy_version"):
+    version = entry.get("policy_version") if tested is None else tested.version
+    policy = "final" if tested is None else tested.record.get("policy", "final")
+    if not record or record.get("episodes") != episodes or record.get("policy_version") != version:
+        return False
+    if record.get("policy", "final") != policy:
         return False
     if (record.get("env_overrides") or {}) != (eval_env or {}):
         return False
@@ -459,18 +502,18 @@ def evaluate_config(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) ->
     out = Path(spec.out)
     entry = manifest.entry(key)
     overrides = dict(spec.eval_env)
+    tested = tested_policy(spec, entry)
     for map_name in spec.eval_maps:
-        if _eval_is_current(out, entry, map_name, spec.episodes, overrides):
+        if _eval_is_current(out, entry, map_name, spec.episodes, overrides, tested):
             continue
-        rel = f"eval/{map_name}/{key.name}"
-        summary = evaluate(out / entry["checkpoint"], map_name, spec.episodes, out / rel, seed=EVAL_SEED,
-                           env_overrides=overrides or None)
+        rel = f"eval/{map_name}/{key.name}" + ("-best" if tested.record else "")
+        summary = evaluate(tested.path, map_name, spec.episodes, out / rel, seed=EVAL_SEED, env_overrides=overrides or None)
         rates = summary["rates"]
         entry["evals"][map_name] = {
-            "dir": rel, "episodes": summary["episodes"], "policy_version": entry["policy_version"],
+            "dir": rel, "episodes": summary["episodes"], "policy_version": tested.version,
             "success_rate": rates["success"], "collision_rate": rates["collision"], "timeout_rate": rates["timeout"],
             "wall_s": round(summary["wall_s"], 3), "written": round(time.time(), 3),
-            **({"env_overrides": overrides} if overrides else {}),
+            **({"env_overrides": overrides} if overrides else {}), **tested.record,
         }  # fmt: skip
         manifest.save()
 
@@ -487,10 +530,12 @@ def write_config_data(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) 
     out = Path(spec.out)
     entry = manifest.entry(key)
     # only evaluations made with this experiment's evaluation settings: a map evaluated earlier under other
-    # --eval-env values (and not named again) stays out of the data rather than mixing two settings
+    # --eval-env values or of the other --test-policy (and not named again) stays out of the data rather
+    # than mixing two settings
     current = dict(spec.eval_env)
     maps = [m for m in spec.eval_maps if m in entry["evals"]]
-    maps += [m for m in entry["evals"] if m not in spec.eval_maps and (entry["evals"][m].get("env_overrides") or {}) == current]
+    maps += [m for m in entry["evals"] if m not in spec.eval_maps and (entry["evals"][m].get("env_overrides") or {}) == current
+             and entry["evals"][m].get("policy", "final") == spec.test_policy]  # fmt: skip
     episodes = {m: load_eval_dir(out / entry["evals"][m]["dir"]).episodes for m in maps}
     summary = {
         "name": key.name, "algo": key.algo, "reward": key.reward, "seed": key.seed, "profile": spec.profile,
@@ -500,6 +545,7 @@ def write_config_data(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest) 
         **{k: entry.get(k) for k in ("env_steps", "updates", "policy_version", "stop_reason", "trained_s", "attempts",
                                      "budget_raised_from")},
         "evals": {m: {k: v for k, v in entry["evals"][m].items() if k not in ("dir", "written", "wall_s")} for m in maps},
+        **({"test_policy": spec.test_policy} if spec.test_policy != "final" else {}),  # absent: the final checkpoint
     }  # fmt: skip
     return write_run_data(spec.data_dir, key.name, summary, episodes, out / entry["run_dir"] / "metrics.jsonl")
 
@@ -673,8 +719,18 @@ def _data_is_complete(spec: ExperimentSpec, manifest: Manifest, key: ConfigKey) 
             and summary.get("train_map") == spec.train_map and summary.get("learning_curve_map") == LEARNING_CURVE_MAP
             and summary.get("config_sha256") == manifest.data["settings"].get("config_sha256")
             and all(evals.get(m, {}).get("episodes") == spec.episodes
-                    and (evals.get(m, {}).get("env_overrides") or {}) == dict(spec.eval_env) for m in spec.eval_maps)
+                    and (evals.get(m, {}).get("env_overrides") or {}) == dict(spec.eval_env)
+                    and evals.get(m, {}).get("policy", "final") == spec.test_policy for m in spec.eval_maps)
             and all((spec.data_dir / key.name / f"eval-{m}.csv.gz").is_file() for m in spec.eval_maps))  # fmt: skip
+
+
+def _evals_are_current(spec: ExperimentSpec, entry: dict[str, Any]) -> bool:
+    """Every test map evaluated with this experiment's settings and test policy (a trained config)."""
+    try:
+        tested = tested_policy(spec, entry)
+    except ExperimentError:
+        return False  # evaluate_config says why
+    return all(_eval_is_current(spec.out, entry, m, spec.episodes, dict(spec.eval_env), tested) for m in spec.eval_maps)
 
 
 def _save_data(spec: ExperimentSpec, key: ConfigKey, manifest: Manifest, tag: str) -> None:
@@ -705,7 +761,7 @@ def run_experiment(spec: ExperimentSpec) -> Path:
             from_data.add(key)
             continue
         todo_train = not (entry["state"] == "trained" and (spec.out / entry["run_dir"] / "latest.pt").is_file())
-        if not todo_train and all(_eval_is_current(spec.out, entry, m, spec.episodes, dict(spec.eval_env)) for m in spec.eval_maps):
+        if not todo_train and _evals_are_current(spec, entry):
             _save_data(spec, key, manifest, tag)  # a data folder lost or from before this code: (re)written
             _say(f"{tag}: done already ({_rates_text(entry, spec.eval_maps)})")
             continue

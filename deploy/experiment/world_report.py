@@ -8,12 +8,15 @@ experiment data folder (experiment/seed_data.py), evaluated on the same test map
 1. per world and test map: the success rate across seeds (mean with a 95 % bootstrap interval over the
    seeds, and each seed's value), the collision and timeout rates, and the median linear and angular
    jerk of the successful episodes (per seed the median, then the median over the seeds);
-2. per world: the final greedy success on the validation map (the last learning-curve evaluation);
+2. per world: the final greedy success on the validation map (the last learning-curve evaluation) and,
+   where the test maps evaluated the policy chosen on validation (`zenav experiment --test-policy best`),
+   when each seed's was chosen and its validation success (the best of the curve's evaluations, so an
+   optimistic estimate; the test maps are not);
 3. per test map: P(world > the first world) (probability of improvement over the seeds).
 
-The first world is the reference. What each world was (its train map, the env settings of its
-evaluations) is read from the runs' summaries and printed in the table, so a folder evaluated with
-other settings shows it.
+The first world is the reference. What each world was (its train map, the policy its test maps
+evaluated, the env settings of its evaluations) is read from the runs' summaries and printed in the
+tables, so a folder evaluated with other settings shows it.
 """
 
 from __future__ import annotations
@@ -45,11 +48,20 @@ def _joined(values: Any) -> str:
 
 
 def _world_of(runs: list[RunData]) -> dict[str, Any]:
-    """What a world's runs were: train map, budget, profile and shared-config hash (joined where they differ)."""
+    """What a world's runs were: train map, budget, profile, shared-config hash and tested policy (joined where they differ)."""
     return {"train_map": _joined(r.summary.get("train_map") for r in runs),
             "budget": _joined(json.dumps(r.summary.get("budget"), sort_keys=True) for r in runs),
             "profile": _joined(r.summary.get("profile") for r in runs),
-            "config_sha256": _joined(str(r.summary.get("config_sha256"))[:12] for r in runs)}  # fmt: skip
+            "config_sha256": _joined(str(r.summary.get("config_sha256"))[:12] for r in runs),
+            "test_policy": _joined(r.summary.get("test_policy", "final") for r in runs)}  # fmt: skip
+
+
+def chosen_policy(run: RunData) -> tuple[int, float] | None:
+    """(env steps, validation success) at which the run's tested policy was chosen, if it was best.pt."""
+    for record in (run.summary.get("evals") or {}).values():
+        if record.get("policy") == "best":
+            return int(record["chosen_at_env_steps"]), float(record["chosen_success_rate"])
+    return None
 
 
 def _eval_env(runs: list[RunData], map_name: str) -> str:
@@ -101,9 +113,12 @@ def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "s
         finals = [final_value(r.curve)[1] for r in runs if r.curve]
         if finals:
             interval = ss.mean_interval(np.array([[v] for v in finals]), reps=reps, seed=seed)
+            chosen = [chosen_policy(r) for r in runs if r.curve]
             validation.append({"world": label, "train_map": world["train_map"], "seeds": len(finals), "per_seed": finals, "mean": interval["point"],
                                "lo": interval["lo"], "hi": interval["hi"],
-                               "steps_to_90": [ss.steps_to_threshold(r.curve, 0.9) for r in runs if r.curve]})  # fmt: skip
+                               "steps_to_90": [ss.steps_to_threshold(r.curve, 0.9) for r in runs if r.curve],
+                               "tested_policy": world["test_policy"],
+                               "chosen_env_steps": [c and c[0] for c in chosen], "chosen_success": [c and c[1] for c in chosen]})  # fmt: skip
     reference = labels[0]
     for label in labels[1:]:
         for m in maps:
@@ -121,8 +136,8 @@ def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "s
           f"({reps} resamples over the seeds). Jerk: the median over the seeds of each seed's median over its successful "
           "episodes, in (m/s³)² and (rad/s³)². Rebuilt from the data folders alone with `zenav report --worlds LABEL=DIR ...`.", ""]  # fmt: skip
     md += ["## The worlds", "",
-           md_table(["World", "Trained on", "Budget", "Profile", "Config sha256", "Seeds", "Data"],
-                    [[label, w["train_map"], w["budget"], w["profile"], w["config_sha256"], str(len(runs)), f"`{folder}`"]
+           md_table(["World", "Trained on", "Budget", "Profile", "Config sha256", "Tested policy", "Seeds", "Data"],
+                    [[label, w["train_map"], w["budget"], w["profile"], w["config_sha256"], w["test_policy"], str(len(runs)), f"`{folder}`"]
                      for (label, folder), runs in zip(worlds, by_world.values()) for w in [_world_of(runs)]]), ""]  # fmt: skip
     md += ["## Success on the test maps", "",
            md_table(["World", "Map", "Evaluated with", "Episodes", "Seeds", "Success [95% CI]", "Per seed", "Collision",
@@ -132,10 +147,13 @@ def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "s
                       ", ".join(f"s{s} {pct(v)}" for s, v in zip(r["seed_list"], r["per_seed"])), pct(r["collision"]),
                       pct(r["timeout"]), fmt(r["lin_jerk_median"], 0), fmt(r["ang_jerk_median"], 0)] for r in success]), ""]  # fmt: skip
     md += ["## The validation map (the last learning-curve evaluation)", "",
-           md_table(["World", "Seeds", "Final success [95% CI]", "Per seed", "Seeds reaching 90 %"],
+           "Tested policy: `final` is the last checkpoint (its success is the final column); `best` is the "
+           "checkpoint the learning curve rated highest here, with each seed's rating and env steps. That rating "
+           "is the best of the curve's evaluations, so it overstates the policy; the test maps do not.", "",
+           md_table(["World", "Seeds", "Final success [95% CI]", "Per seed", "Seeds reaching 90 %", "Tested policy"],
                     [[r["world"], str(r["seeds"]), f"{pct(r['mean'])} [{pct(r['lo'])}, {pct(r['hi'])}]",
-                      ", ".join(pct(v) for v in r["per_seed"]), f"{sum(s is not None for s in r['steps_to_90'])}/{r['seeds']}"]
-                     for r in validation]), ""]  # fmt: skip
+                      ", ".join(pct(v) for v in r["per_seed"]), f"{sum(s is not None for s in r['steps_to_90'])}/{r['seeds']}",
+                      _tested_text(r)] for r in validation]), ""]  # fmt: skip
     if improvement:
         md += [f"## Against `{reference}`", "",
                "P(A > B): the chance that a seed of A beats a seed of B on the map (ties 1/2), with a 95 % bootstrap "
@@ -153,6 +171,12 @@ def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "s
                                                            "reps": reps, "seed": seed, **tables}), indent=1, allow_nan=False))  # fmt: skip
     (out / "worlds.md").write_text("\n".join(md) + "\n")
     return md
+
+
+def _tested_text(row: dict[str, Any]) -> str:
+    """`final`, or `best:` and each seed's validation rating at its env steps (`best: 92.19% at 140,864, ...`)."""
+    chosen = [f"{pct(rate)} at {steps:,}" for steps, rate in zip(row["chosen_env_steps"], row["chosen_success"]) if steps is not None]
+    return f"{row['tested_policy']}: {', '.join(chosen)}" if chosen else row["tested_policy"]
 
 
 def _figure(path: Path, rows: list[dict[str, Any]], labels: list[str], maps: list[str]) -> Path:
