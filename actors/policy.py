@@ -16,8 +16,10 @@ of `msg.state` with exactly the name, shape and dtype that meta implies, and the
 as it was (docs/THREATS.md).
 
 All exploration noise comes from the numpy Generator passed in, so an actor's randomness is one
-seeded stream. Inference runs on CPU under torch.inference_mode(); this module never calls
-torch.set_num_threads (the actor process decides that).
+seeded stream. The network runs in numpy (float32 matrix products through numpy's BLAS), so an
+actor process never imports torch, which took 2.6 of its 3.2 s of start-up. `torch_network()`
+builds the same network as a torch module for those who want one (`zenav export`). This module
+never sets thread counts (the actor process decides).
 """
 
 from __future__ import annotations
@@ -26,10 +28,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import torch
 
-from zenav.common.networks import GaussianActor, build_actor
-from zenav.common.types import WeightsMessage
+from zenav.common.types import LOG_STD_MAX, LOG_STD_MIN, WeightsMessage
 
 MODES = ("explore", "greedy")
 ALGOS = ("sac", "td3", "ddpg")
@@ -61,8 +61,22 @@ def actor_params(algo: str, obs_dim: int, act_dim: int, hidden: tuple[int, ...])
     return count + heads * (width_in * act_dim + act_dim)
 
 
+def actor_shapes(algo: str, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> dict[str, tuple[int, ...]]:
+    """The state-dict names and shapes of `common.networks.build_actor(algo, ...)`, without torch:
+    trunk.{2i}.weight (width, d_in) and trunk.{2i}.bias per hidden layer (Linear, ReLU, Linear, ...),
+    then the heads fc_mean and fc_logstd (SAC) or fc_mu (TD3, DDPG)."""
+    shapes: dict[str, tuple[int, ...]] = {}
+    d_in = obs_dim
+    for i, width in enumerate(hidden):
+        shapes[f"trunk.{2 * i}.weight"], shapes[f"trunk.{2 * i}.bias"] = (width, d_in), (width,)
+        d_in = width
+    for head in ("fc_mean", "fc_logstd") if algo == "sac" else ("fc_mu",):
+        shapes[f"{head}.weight"], shapes[f"{head}.bias"] = (act_dim, d_in), (act_dim,)
+    return shapes
+
+
 class Policy:
-    """A CPU copy of the learner's actor network, versioned by the weights it was loaded from."""
+    """A numpy copy of the learner's actor network, versioned by the weights it was loaded from."""
 
     def __init__(self, algo: str, obs_dim: int, act_dim: int, hidden: tuple[int, ...], exploration_noise: float) -> None:
         self.algo = algo
@@ -70,9 +84,12 @@ class Policy:
         self.hidden = tuple(hidden)
         self.exploration_noise = float(exploration_noise)
         self.version = -1
-        self.network = build_actor(algo, obs_dim, act_dim, self.hidden)
-        self.network.requires_grad_(False)
-        self.network.eval()
+        self.state: dict[str, np.ndarray] = {}
+        """The loaded weights by state-dict name (float32, read-only); {} before the first `load`."""
+        self._trunk: list[tuple[np.ndarray, np.ndarray]] = []
+        """(W^T (d_in, width), b) per hidden layer: h <- relu(h @ W^T + b)."""
+        self._heads: list[tuple[np.ndarray, np.ndarray]] = []
+        """(W^T, b) of fc_mean and fc_logstd (SAC) or fc_mu."""
 
     @staticmethod
     def _architecture(meta: dict[str, Any]) -> tuple[str, int, int, tuple[int, ...]]:
@@ -85,8 +102,8 @@ class Policy:
     def check(cls, msg: WeightsMessage, limits: PolicyLimits | None = None) -> tuple[str, int, int, tuple[int, ...]]:
         """The architecture of `msg` if it is within `limits` and its state fits it; ValueError otherwise.
 
-        Nothing of the message's size is allocated: the parameter count is arithmetic and the
-        expected shapes come from a network on torch's meta device (no storage)."""
+        Nothing of the message's size is allocated: the parameter count and the expected shapes are
+        arithmetic (`actor_params`, `actor_shapes`)."""
         limits = limits or PolicyLimits()
         algo, obs_dim, act_dim, hidden = cls._architecture(msg.meta)
         if algo not in ALGOS:
@@ -106,8 +123,7 @@ class Policy:
         if isinstance(noise, bool) or not isinstance(noise, (int, float)) or not 0 <= noise <= limits.max_exploration_noise:
             raise ValueError(f"weights meta exploration_noise {noise!r} outside [0, {limits.max_exploration_noise}]")
         return_settings(msg.meta, limits)
-        with torch.device("meta"):
-            expected = {name: tuple(t.shape) for name, t in build_actor(algo, obs_dim, act_dim, hidden).state_dict().items()}
+        expected = actor_shapes(algo, obs_dim, act_dim, hidden)
         state = msg.state
         if not isinstance(state, dict) or set(state) != set(expected):
             names = sorted(state)[:8] if isinstance(state, dict) else type(state).__name__
@@ -132,44 +148,69 @@ class Policy:
         return policy
 
     def load(self, msg: WeightsMessage, limits: PolicyLimits | None = None) -> None:
-        """Swap in newer weights; a message for another architecture rebuilds the network.
+        """Swap in newer weights (of any architecture within `limits`).
 
         The message is checked first (`check`); a refused one raises ValueError and the policy
-        keeps its network, weights and version."""
+        keeps its weights and version."""
         algo, obs_dim, act_dim, hidden = self.check(msg, limits)
-        network = self.network
-        if (algo, obs_dim, act_dim, hidden) != (self.algo, self.obs_dim, self.act_dim, self.hidden):
-            network = build_actor(algo, obs_dim, act_dim, hidden)
-            network.requires_grad_(False)
-            network.eval()
-        state = {name: torch.from_numpy(np.asarray(array, dtype=np.float32)) for name, array in msg.state.items()}
-        try:
-            network.load_state_dict(state)
-        except RuntimeError as err:
-            raise ValueError(f"weights version {msg.version} do not fit a {algo} actor {hidden}: {err}") from err
-        self.network = network
+        state = {}
+        for name, array in msg.state.items():
+            array = np.array(array, dtype=np.float32, copy=True)  # the actor's own copy: the message may be reused
+            array.flags.writeable = False
+            state[name] = array
+        layers = [(state[f"trunk.{2 * i}.weight"].T.copy(), state[f"trunk.{2 * i}.bias"]) for i in range(len(hidden))]
+        heads = [(state[f"{h}.weight"].T.copy(), state[f"{h}.bias"]) for h in (("fc_mean", "fc_logstd") if algo == "sac" else ("fc_mu",))]
+        self.state, self._trunk, self._heads = state, layers, heads
         self.algo, self.obs_dim, self.act_dim, self.hidden = algo, obs_dim, act_dim, hidden
         self.exploration_noise = float(msg.meta.get("exploration_noise", self.exploration_noise))
         self.version = int(msg.version)
+
+    def _forward(self, obs: np.ndarray) -> list[np.ndarray]:
+        """The heads' outputs (K, act_dim) for observations (K, obs_dim): SAC's mean and bounded log-std
+        (as GaussianActor.forward), or the deterministic actor's tanh action."""
+        if not self._trunk:
+            raise RuntimeError("no weights loaded: Policy.from_weights(msg) or load(msg) first")
+        h = obs
+        for weight_t, bias in self._trunk:
+            h = h @ weight_t
+            h += bias
+            np.maximum(h, 0.0, out=h)
+        if self.algo != "sac":
+            weight_t, bias = self._heads[0]
+            return [np.tanh(h @ weight_t + bias)]
+        (mean_w, mean_b), (std_w, std_b) = self._heads
+        log_std = np.tanh(h @ std_w + std_b)
+        half_range = np.float32(0.5 * (LOG_STD_MAX - LOG_STD_MIN))
+        return [h @ mean_w + mean_b, np.float32(LOG_STD_MIN) + half_range * (log_std + np.float32(1.0))]
 
     def act(self, obs: np.ndarray, mode: str, rng: np.random.Generator) -> np.ndarray:
         """Actions (K, act_dim) float32 in [-1, 1] for observations (K, obs_dim)."""
         if mode not in MODES:
             raise ValueError(f"unknown mode {mode!r}; valid: {', '.join(MODES)}")
-        obs_tensor = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32).reshape(-1, self.obs_dim))
-        with torch.inference_mode():
-            if isinstance(self.network, GaussianActor):
-                mean_tensor, log_std_tensor = self.network(obs_tensor)
-                mean = mean_tensor.numpy()
-                if mode == "greedy":
-                    return np.tanh(mean).astype(np.float32)
-                noise = rng.standard_normal(mean.shape, dtype=np.float32)
-                return np.tanh(mean + np.exp(log_std_tensor.numpy()) * noise).astype(np.float32)
-            actions = self.network(obs_tensor).numpy()
+        out = self._forward(np.ascontiguousarray(obs, dtype=np.float32).reshape(-1, self.obs_dim))
+        if self.algo == "sac":
+            mean, log_std = out
+            if mode == "greedy":
+                return np.tanh(mean).astype(np.float32)
+            noise = rng.standard_normal(mean.shape, dtype=np.float32)
+            return np.tanh(mean + np.exp(log_std) * noise).astype(np.float32)
+        actions = out[0]
         if mode == "greedy":
             return actions.astype(np.float32)
         noise = rng.standard_normal(actions.shape, dtype=np.float32) * np.float32(self.exploration_noise)
         return np.clip(actions + noise, -1.0, 1.0).astype(np.float32)
+
+    def torch_network(self):
+        """The loaded weights as the learner's torch actor module (GaussianActor or DeterministicActor), in
+        eval mode without gradients: for export (ONNX, TorchScript) and comparisons. Imports torch."""
+        import torch
+
+        from zenav.common.networks import build_actor
+
+        network = build_actor(self.algo, self.obs_dim, self.act_dim, self.hidden)
+        network.load_state_dict({name: torch.from_numpy(array.copy()) for name, array in self.state.items()})
+        network.requires_grad_(False)
+        return network.eval()
 
     def uniform(self, count: int, rng: np.random.Generator) -> np.ndarray:
         """`count` uniform random actions in [-1, 1] (the warm-up before learning starts)."""

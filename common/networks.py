@@ -19,10 +19,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-LOG_STD_MIN = -5.0
-"""Lower bound of SAC's log-std (CleanRL's bounds, applied with a smooth tanh rescaling)."""
-LOG_STD_MAX = 2.0
-"""Upper bound of SAC's log-std."""
+from zenav.common.types import LOG_STD_MAX, LOG_STD_MIN  # noqa: F401 (SAC's log-std bounds, shared with actors/policy.py)
 
 
 def mlp(in_dim: int, hidden: Sequence[int], out_dim: int | None = None) -> nn.Sequential:

@@ -21,6 +21,11 @@ OBS_GOAL_DISTANCE, OBS_GOAL_BEARING, OBS_V, OBS_W = -4, -3, -2, -1
 """The indices of the scaled goal distance, goal bearing (/pi), last v and last w."""
 ACT_DIM = 2
 """Normalised (v, w) in [-1, 1]^2 (paper §3.2)."""
+LOG_STD_MIN = -5.0
+"""Lower bound of SAC's log-std (CleanRL's bounds, applied with a smooth tanh rescaling); here, torch-free,
+for the actors' numpy policy as well as the learner's network."""
+LOG_STD_MAX = 2.0
+"""Upper bound of SAC's log-std."""
 
 
 class TransitionBatch(NamedTuple):

@@ -81,13 +81,13 @@ def forge_weights(hub: InprocHub, msg: WeightsMessage, seq: int, **fields: Any) 
 
 def test_forged_weights_frame_is_logged_and_ignored(actor_and_learner) -> None:
     hub, actor, algorithm, weights_pub = actor_and_learner
-    network = actor.policy.network
-    before = {k: v.clone() for k, v in network.state_dict().items()}
+    weights = actor.policy.state
+    before = {k: v.copy() for k, v in weights.items()}
     wrong = {name: np.zeros((3, 3), np.float32) for name in algorithm.weights_message(161).state}
     forge_weights(hub, WeightsMessage(161, wrong, algorithm.weights_message(161).meta), seq=1)
     actor.step()  # the actor survives: no exception, one env step done
-    assert actor.version == 160 and actor.policy.network is network
-    assert all(np.array_equal(before[k], v) for k, v in network.state_dict().items())
+    assert actor.version == 160 and actor.policy.state is weights
+    assert all(np.array_equal(before[k], v) for k, v in weights.items())
     assert sum(actor.weights_refused.values()) == 1
     weights_pub._seq = 2
     weights_pub.publish(algorithm.weights_message(162))  # the real learner's next weights still load
@@ -97,13 +97,13 @@ def test_forged_weights_frame_is_logged_and_ignored(actor_and_learner) -> None:
 
 def test_oversized_hidden_sizes_are_refused_before_anything_is_allocated(actor_and_learner) -> None:
     hub, actor, algorithm, _ = actor_and_learner
-    network = actor.policy.network
+    weights = actor.policy.state
     peak_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     meta = {**algorithm.weights_message(161).meta, "hidden": [16384, 16384]}  # ~1.1 GB of float32 if built
     forge_weights(hub, WeightsMessage(161, algorithm.weights_message(161).state, meta), seq=1)
     actor.step()
     peak_after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    assert actor.version == 160 and actor.policy.network is network and actor.policy.hidden == HIDDEN
+    assert actor.version == 160 and actor.policy.state is weights and actor.policy.hidden == HIDDEN
     assert (peak_after - peak_before) < 200 * 1024  # not the 1.37 GB the unchecked rebuild allocated
     assert any("hidden" in reason for reason in actor.weights_refused)
     with pytest.raises(ValueError, match="limits|parameters"):
@@ -121,7 +121,7 @@ def test_version_999999_from_the_same_learner_is_refused(actor_and_learner) -> N
     actor.step()
     assert actor.version == 160  # not loaded: policy lag stays sane
     assert actor.weights.refused.get("version_jump") == 1
-    assert not all(float(np.abs(p.numpy()).sum()) == 0 for p in actor.policy.network.state_dict().values())
+    assert not all(float(np.abs(p).sum()) == 0 for p in actor.policy.state.values())
     forge_weights(hub, algorithm.weights_message(150), seq=2)  # older from the same learner: refused too
     actor.step()
     assert actor.version == 160 and actor.weights.refused.get("older") == 1

@@ -8,7 +8,7 @@ import torch
 from torch.distributions import Normal
 
 from zenav.common.networks import DeterministicActor, FusedCritic, GaussianActor, build_actor, build_critic
-from zenav.actors.policy import Policy, uniform_actions
+from zenav.actors.policy import Policy, actor_shapes, uniform_actions
 from zenav.common.types import ACT_DIM, OBS_DIM, ReplaySample
 from zenav.learner.algorithms import make_algorithm
 from zenav.learner.config import algo_config
@@ -177,6 +177,56 @@ def test_policy_rebuilds_for_another_architecture_and_leaves_threads_alone():
     assert policy.algo == "sac"
     np.testing.assert_allclose(policy.act(obs, "greedy", np.random.default_rng(0)), sac.greedy_action(obs), atol=1e-6)
     assert torch.get_num_threads() == 1
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("hidden", [(8,), (16, 12, 8)])
+def test_the_numpy_policy_is_the_torch_network(algo, hidden):
+    """The actors' numpy forward pass against the learner's torch module, greedy and exploring alike."""
+    assert actor_shapes(algo, OBS_DIM, ACT_DIM, hidden) == {
+        name: tuple(t.shape) for name, t in build_actor(algo, OBS_DIM, ACT_DIM, hidden).state_dict().items()}
+    msg = make_algorithm(algo_config(algo, "small", hidden=hidden, seed=3)).weights_message(1)
+    policy = Policy.from_weights(msg)
+    network = policy.torch_network()
+    obs = observations(7)
+    with torch.inference_mode():
+        greedy = network.greedy(torch.from_numpy(obs)).numpy()
+        out = network(torch.from_numpy(obs))
+    np.testing.assert_allclose(policy.act(obs, "greedy", np.random.default_rng(0)), greedy, rtol=1e-5, atol=1e-6)
+    noise = np.random.default_rng(4).standard_normal((K, ACT_DIM), dtype=np.float32)
+    if algo == "sac":  # tanh(mean + std * noise), the noise drawn from the actor's own stream
+        expected = np.tanh(out[0].numpy() + np.exp(out[1].numpy()) * noise)
+    else:
+        expected = np.clip(out.numpy() + noise * np.float32(msg.meta["exploration_noise"]), -1, 1)
+    np.testing.assert_allclose(policy.act(obs, "explore", np.random.default_rng(4)), expected, rtol=1e-5, atol=1e-6)
+    assert all(not array.flags.writeable for array in policy.state.values())  # its own frozen copy
+    msg.state[next(iter(msg.state))][...] = 0.0  # the message's arrays reused by the caller: the policy keeps its own
+    np.testing.assert_allclose(policy.act(obs, "greedy", np.random.default_rng(0)), greedy, rtol=1e-5, atol=1e-6)
+
+
+def test_an_actor_process_never_imports_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "import zenav.actors.actor, zenav.deploy.roles.processes, zenav.deploy.transport.zenoh\n"
+            "from zenav.actors.policy import Policy, actor_shapes\n"
+            "from zenav.common.types import WeightsMessage\n"
+            "rng = np.random.default_rng(0)\n"
+            "state = {k: rng.standard_normal(s).astype(np.float32) for k, s in actor_shapes('sac', 25, 2, (16, 16)).items()}\n"
+            "meta = {'algo': 'sac', 'obs_dim': 25, 'act_dim': 2, 'hidden': [16, 16]}\n"
+            "policy = Policy.from_weights(WeightsMessage(1, state, meta))\n"
+            "zenav.deploy.roles.processes.limit_blas_threads(1)\n"
+            "assert policy.act(np.zeros((4, 25), np.float32), 'explore', rng).shape == (4, 2)\n"
+            "print('torch' in sys.modules)\n")  # fmt: skip
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "False"
+
+
+def test_a_policy_without_weights_says_so():
+    with pytest.raises(RuntimeError, match="no weights"):
+        Policy("sac", OBS_DIM, ACT_DIM, HIDDEN, 0.1).act(observations(), "greedy", np.random.default_rng(0))
 
 
 def test_policy_rejects_bad_weights():

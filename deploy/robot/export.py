@@ -177,10 +177,11 @@ def export(checkpoint: str | Path, out: str | Path, torchscript: bool = True) ->
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = {"onnx": ONNX_FILE}
-    onnx.save(onnx_model(policy.network, policy.obs_dim, policy.act_dim,
+    network = policy.torch_network()
+    onnx.save(onnx_model(network, policy.obs_dim, policy.act_dim,
                          doc=f"zenav greedy {run_config.get('algo')} actor, see {POLICY_JSON}"), str(out / ONNX_FILE))
     if torchscript:
-        greedy = _Greedy.wrap(policy.network)
+        greedy = _Greedy.wrap(network)
         with warnings.catch_warnings():  # torch 2.13 marks jit.trace deprecated; it is what TorchScript users load
             warnings.simplefilter("ignore")
             traced = torch.jit.trace(greedy, torch.zeros(1, policy.obs_dim))
@@ -200,10 +201,11 @@ def torch_greedy(checkpoint: str | Path):
     from zenav.actors.evaluate import load_policy
 
     policy, _ = load_policy(checkpoint)
+    network = policy.torch_network()
 
     def run(obs: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
-            return policy.network.greedy(torch.from_numpy(np.ascontiguousarray(obs, np.float32))).numpy()
+            return network.greedy(torch.from_numpy(np.ascontiguousarray(obs, np.float32))).numpy()
 
     return run, policy
 

@@ -64,7 +64,7 @@ class ActorProcessConfig:
     actor: ActorConfig
     zenoh: ZenohEndpoints = field(default_factory=ZenohEndpoints)
     threads: int = 1
-    """torch intra-op threads for the local policy."""
+    """BLAS threads for the local policy's numpy matrix products (0: numpy's default, one per core)."""
     log_file: str | None = None
     console_level: int = logging.INFO
 
@@ -243,10 +243,18 @@ def learner_status(learner: Any, stream: Any, members: Any, evaluator: Any, run_
     return status
 
 
+def limit_blas_threads(threads: int) -> None:
+    """At most `threads` BLAS threads in this process (0: leave numpy's default). OpenBLAS's workers spin
+    while they wait, so an actor's unneeded ones take cycles from the learner on the next core."""
+    if threads > 0:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(threads, user_api="blas")
+
+
 def actor_main(pcfg: ActorProcessConfig, stop: Any = None) -> int:
     """One actor process: K envs, local policy, transitions out over Zenoh."""
     from zenav.actors.actor import Actor
-    from zenav.deploy.roles.build import prepare_torch
     from zenav.deploy.transport.status import declare_alive
     from zenav.deploy.transport.zenoh import ZenohTransitionSink, ZenohWeightSource, open_session
 
@@ -256,7 +264,7 @@ def actor_main(pcfg: ActorProcessConfig, stop: Any = None) -> int:
     stop_on_signals(stop)
     starting = threading.Event()
     watch_stop(stop, starting)
-    prepare_torch(pcfg.threads)
+    limit_blas_threads(pcfg.threads)  # the policy is numpy: an actor process never imports torch
     session = open_session(pcfg.zenoh.session_config(), actor_id, pcfg.zenoh.where())
     if session is None:
         return EXIT_ERROR
