@@ -132,9 +132,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--from-data", dest="from_data", metavar="DATA_DIR",
                    help="rebuild the across-seeds report (seeds.md, its tables and figures) from an experiment's compact "
                         "data folder alone (<algo>-<reward>-s<seed>/summary.json, metrics.jsonl.gz, eval-<map>.csv.gz)")
-    p.add_argument("--worlds", action="append", type=key_values, default=[], metavar="LABEL=DATA_DIR",
-                   help="compare one config trained in several worlds, one experiment data folder each (repeatable; "
-                        "the first is the reference): worlds.md, world_*.csv/.json, figures/worlds.png")
+    p.add_argument("--worlds", action="append", type=key_values, default=[], metavar="LABEL=DATA_DIR[,DATA_DIR]",
+                   help="compare one config trained in several worlds, one experiment data folder each, or several "
+                        "joined by commas (more seeds run later; repeatable; the first world is the reference): "
+                        "worlds.md, world_*.csv/.json, figures/worlds.png")
     p.add_argument("--config", dest="world_config", default="sac-dense", metavar="ALGO-REWARD",
                    help="--worlds: the config compared (default sac-dense)")
     p.add_argument("--reps", type=positive_int, default=None, help="--from-data, --worlds: bootstrap resamples (default 2000)")
@@ -383,7 +384,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         if not reward:
             raise ConfigError(f"--config expects ALGO-REWARD such as sac-dense, got {args.world_config!r}")
         try:
-            write_world_report([(label, Path(folder)) for label, folder in args.worlds], Path(args.out), algo, reward,
+            write_world_report([(label, folder) for label, folder in args.worlds], Path(args.out), algo, reward,
                                reps=args.reps or seed_stats.DEFAULT_REPS)
         except DataError as err:
             raise ConfigError(str(err)) from None

@@ -236,6 +236,15 @@ def test_training_worlds_compared_from_their_data_folders(tmp_path, capsys):
     assert "| 2 | 37.50% [" in text and "| 0/2 | final |" in text  # train: two seeds, the last checkpoint tested
     assert main(["report", "--worlds", f"x={tmp_path / 'nothing'}", "--out", str(out)]) == 2
     assert "not a directory" in capsys.readouterr().err
+    # more seeds of a world in a second folder, joined with a comma; a seed in both is refused
+    _world_data(tmp_path / "train-more", "train", {2: "ssss"}, {2: 1.0})
+    assert main(["report", "--worlds", f"train={tmp_path / 'train'},{tmp_path / 'train-more'}", "--out", str(out),
+                 "--reps", "200"]) == 0
+    rows = {r["world"]: r for r in json.loads((out / "world_success.json").read_text())}
+    assert rows["train"]["seed_list"] == [0, 1, 2] and rows["train"]["mean"] == pytest.approx((0.5 + 0.25 + 1.0) / 3)
+    assert f"`{tmp_path / 'train'}`, `{tmp_path / 'train-more'}`" in (out / "worlds.md").read_text()
+    assert main(["report", "--worlds", f"train={tmp_path / 'train'},{tmp_path / 'train'}", "--out", str(out)]) == 2
+    assert "more than one of its data folders" in capsys.readouterr().err
 
 
 def test_report_from_data_refuses_an_empty_folder(tmp_path, capsys):

@@ -14,7 +14,8 @@ experiment data folder (experiment/seed_data.py), evaluated on the same test map
    optimistic estimate; the test maps are not);
 3. per test map: P(world > the first world) (probability of improvement over the seeds).
 
-The first world is the reference. What each world was (its train map, the policy its test maps
+A world may join several data folders (`--worlds mix=DATA_B,DATA_C`: more seeds of the same settings run
+later); a seed found in two of them is refused. The first world is the reference. What each world was (its train map, the policy its test maps
 evaluated, the env settings of its evaluations) is read from the runs' summaries and printed in the
 tables, so a folder evaluated with other settings shows it.
 """
@@ -70,20 +71,34 @@ def _eval_env(runs: list[RunData], map_name: str) -> str:
                    for r in runs)
 
 
-def load_worlds(worlds: list[tuple[str, Path]], algo: str, reward: str) -> dict[str, list[RunData]]:
-    """label -> the runs of (algo, reward) in that world's data folder; DataError if one holds none."""
+def _folders(where: Path | str | list[Path]) -> list[Path]:
+    """A world's data folders: one path, a comma-separated list of them, or a list."""
+    if isinstance(where, (list, tuple)):
+        return [Path(f) for f in where]
+    return [Path(f.strip()) for f in str(where).split(",") if f.strip()]
+
+
+def load_worlds(worlds: list[tuple[str, Any]], algo: str, reward: str) -> dict[str, list[RunData]]:
+    """label -> the runs of (algo, reward) in that world's data folder(s); DataError if one holds none or
+    two folders of a world hold the same seed."""
     out: dict[str, list[RunData]] = {}
-    for label, folder in worlds:
+    for label, where in worlds:
         if label in out:
             raise DataError(f"world {label!r} is named twice")
-        runs = sorted((r for r in load_data(folder) if (r.algo, r.reward) == (algo, reward)), key=lambda r: r.seed)
-        if not runs:
-            raise DataError(f"{folder}: holds no {algo}-{reward} run")
-        out[label] = runs
+        runs: list[RunData] = []
+        for folder in _folders(where):
+            found = [r for r in load_data(folder) if (r.algo, r.reward) == (algo, reward)]
+            if not found:
+                raise DataError(f"{folder}: holds no {algo}-{reward} run")
+            twice = sorted({r.seed for r in found} & {r.seed for r in runs})
+            if twice:
+                raise DataError(f"world {label!r}: seed(s) {twice} in more than one of its data folders ({where})")
+            runs += found
+        out[label] = sorted(runs, key=lambda r: r.seed)
     return out
 
 
-def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "sac", reward: str = "dense",
+def write_world_report(worlds: list[tuple[str, Any]], out: Path, algo: str = "sac", reward: str = "dense",
                        reps: int = ss.DEFAULT_REPS, seed: int = 0) -> list[str]:
     """Write out/worlds.md, its tables and figure; return the markdown lines."""
     out = Path(out)
@@ -137,8 +152,10 @@ def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "s
           "episodes, in (m/s³)² and (rad/s³)². Rebuilt from the data folders alone with `zenav report --worlds LABEL=DIR ...`.", ""]  # fmt: skip
     md += ["## The worlds", "",
            md_table(["World", "Trained on", "Budget", "Profile", "Config sha256", "Tested policy", "Seeds", "Data"],
-                    [[label, w["train_map"], w["budget"], w["profile"], w["config_sha256"], w["test_policy"], str(len(runs)), f"`{folder}`"]
-                     for (label, folder), runs in zip(worlds, by_world.values()) for w in [_world_of(runs)]]), ""]  # fmt: skip
+                    [[label, w["train_map"], w["budget"], w["profile"], w["config_sha256"], w["test_policy"], str(len(runs)),
+                      ", ".join(f"`{f}`" for f in _folders(folder))]
+                     for (label, folder), runs in zip(worlds, by_world.values())
+                     for w in [_world_of(runs)]]), ""]  # fmt: skip
     md += ["## Success on the test maps", "",
            md_table(["World", "Map", "Evaluated with", "Episodes", "Seeds", "Success [95% CI]", "Per seed", "Collision",
                      "Timeout", "Linear jerk", "Angular jerk"],
@@ -167,7 +184,7 @@ def write_world_report(worlds: list[tuple[str, Path]], out: Path, algo: str = "s
     for table, rows in tables.items():
         write_table(out, table, rows)
     md += [f"Tables: {', '.join(f'`{t}.csv`' for t in tables)} (and .json) beside this file.", ""]
-    (out / "worlds.json").write_text(json.dumps(jsonable({"worlds": [[label, str(f)] for label, f in worlds], "maps": maps,
+    (out / "worlds.json").write_text(json.dumps(jsonable({"worlds": [[label, ",".join(map(str, _folders(f)))] for label, f in worlds], "maps": maps,
                                                            "reps": reps, "seed": seed, **tables}), indent=1, allow_nan=False))  # fmt: skip
     (out / "worlds.md").write_text("\n".join(md) + "\n")
     return md
