@@ -87,7 +87,7 @@ class Policy:
         self.state: dict[str, np.ndarray] = {}
         """The loaded weights by state-dict name (float32, read-only); {} before the first `load`."""
         self._trunk: list[tuple[np.ndarray, np.ndarray]] = []
-        """(W^T (d_in, width), b) per hidden layer: h <- relu(h @ W^T + b)."""
+        """(W^T (d_in, width), a view of state's W, and b) per hidden layer: h <- relu(h @ W^T + b)."""
         self._heads: list[tuple[np.ndarray, np.ndarray]] = []
         """(W^T, b) of fc_mean and fc_logstd (SAC) or fc_mu."""
 
@@ -158,8 +158,9 @@ class Policy:
             array = np.array(array, dtype=np.float32, copy=True)  # the actor's own copy: the message may be reused
             array.flags.writeable = False
             state[name] = array
-        layers = [(state[f"trunk.{2 * i}.weight"].T.copy(), state[f"trunk.{2 * i}.bias"]) for i in range(len(hidden))]
-        heads = [(state[f"{h}.weight"].T.copy(), state[f"{h}.bias"]) for h in (("fc_mean", "fc_logstd") if algo == "sac" else ("fc_mu",))]
+        # transposed views: BLAS multiplies by W^T without a copy
+        layers = [(state[f"trunk.{2 * i}.weight"].T, state[f"trunk.{2 * i}.bias"]) for i in range(len(hidden))]
+        heads = [(state[f"{h}.weight"].T, state[f"{h}.bias"]) for h in (("fc_mean", "fc_logstd") if algo == "sac" else ("fc_mu",))]
         self.state, self._trunk, self._heads = state, layers, heads
         self.algo, self.obs_dim, self.act_dim, self.hidden = algo, obs_dim, act_dim, hidden
         self.exploration_noise = float(msg.meta.get("exploration_noise", self.exploration_noise))

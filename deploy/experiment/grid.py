@@ -467,26 +467,26 @@ def tested_policy(spec: ExperimentSpec, entry: dict[str, Any]) -> TestedPolicy:
     if not path.is_file():
         raise ExperimentError(f"{path.parent}: no best.pt, so --test-policy best has no policy to test (the learning curve "
                               "never ran: [run] eval_every_steps = 0?)")  # fmt: skip
+    from zenav.deploy.roles.build import chosen_on
+
     counters, version = _checkpoint_counters(path)
-    if counters.get("eval_map") != LEARNING_CURVE_MAP or "eval_success_rate" not in counters:
+    chosen = chosen_on(counters, LEARNING_CURVE_MAP)
+    if chosen is None:
         raise ExperimentError(f"{path}: chosen on {counters.get('eval_map')!r}, not on the validation map "
                               f"{LEARNING_CURVE_MAP!r}; --test-policy best tests only a policy chosen there")  # fmt: skip
-    return TestedPolicy(path, version, {"policy": "best", "chosen_at_env_steps": int(counters.get("evaluated_at_env_steps", 0)),
-                                        "chosen_success_rate": float(counters["eval_success_rate"])})  # fmt: skip
+    return TestedPolicy(path, version, {"policy": "best", "chosen_at_env_steps": chosen[0], "chosen_success_rate": chosen[1]})
 
 
-def _eval_is_current(out: Path, entry: dict[str, Any], map_name: str, episodes: int,
-                     eval_env: dict[str, Any] | None = None, tested: TestedPolicy | None = None) -> bool:
+def _eval_is_current(out: Path, entry: dict[str, Any], map_name: str, episodes: int, eval_env: dict[str, Any],
+                     tested: TestedPolicy) -> bool:
     from zenav.deploy.experiment.report_inputs import ReportError, load_eval_dir
 
     record = entry["evals"].get(map_name)
-    version = entry.get("policy_version") if tested is None else tested.version
-    policy = "final" if tested is None else tested.record.get("policy", "final")
-    if not record or record.get("episodes") != episodes or record.get("policy_version") != version:
+    if not record or record.get("episodes") != episodes or record.get("policy_version") != tested.version:
         return False
-    if record.get("policy", "final") != policy:
+    if record.get("policy", "final") != tested.record.get("policy", "final"):
         return False
-    if (record.get("env_overrides") or {}) != (eval_env or {}):
+    if (record.get("env_overrides") or {}) != eval_env:
         return False
     try:
         load_eval_dir(out / record["dir"])

@@ -88,6 +88,11 @@ def kept_best(run_dir: Path, eval_map: str) -> tuple[int, float] | None:
         counters = read_checkpoint(path).get("counters") or {}
     except PolicyFileError:
         return None  # torn or foreign: the next evaluation writes a good one
+    return chosen_on(counters, eval_map)
+
+
+def chosen_on(counters: dict[str, Any], eval_map: str) -> tuple[int, float] | None:
+    """(env steps, success rate) at which a best.pt with these counters was chosen, if it was chosen on `eval_map`."""
     if counters.get("eval_map") != eval_map or "eval_success_rate" not in counters:
         return None
     return int(counters.get("evaluated_at_env_steps", 0)), float(counters["eval_success_rate"])
