@@ -176,12 +176,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the learners' Zenoh endpoint, e.g. tcp/127.0.0.1:7460: a second experiment on the same machine "
                         "(other configs, same --data) needs a port of its own; not part of the results' settings")
 
-    p = sub.add_parser("bench", help="benchmarks: sim | learner | transport | e2e | soak | solve | scaling")
-    p.add_argument("what", choices=["sim", "learner", "transport", "e2e", "soak", "solve", "scaling"])
+    p = sub.add_parser("bench", help="benchmarks: sim | policy | learner | transport | e2e | soak | solve | scaling")
+    p.add_argument("what", choices=["sim", "policy", "learner", "transport", "e2e", "soak", "solve", "scaling"])
     p.add_argument("--minutes", type=positive_float, default=None,
                    help="soak: length of the sampled run (default 30); solve: training per seed (default 10)")
     p.add_argument("--json", action="store_true", help="print a JSON list of records")
-    p.add_argument("--seconds", type=positive_float, default=None, help="time budget per measurement (learner, e2e)")
+    p.add_argument("--seconds", type=positive_float, default=None, help="time budget per measurement (learner, policy, e2e)")
     p.add_argument("--world", action="store_true", help="sim: also time dynamics + 4 movers and procedural worlds")
     p.add_argument("--checkpoint", metavar="PATH", help="learner: also time this trained latest.pt with denormal "
                    "flushing off and on")
@@ -443,6 +443,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "sim":
         from zenav.deploy.bench.sim import run
         run(json_out=args.json, world=args.world)
+    elif args.what == "policy":
+        from zenav.deploy.bench.policy import run as run_policy
+        run_policy(json_out=args.json, **({"seconds": args.seconds} if args.seconds else {}))
     elif args.what == "learner":
         from zenav.deploy.bench.learner import run as run_learner
         run_learner(json_out=args.json, checkpoint=args.checkpoint, **({"seconds": args.seconds} if args.seconds else {}))

@@ -33,8 +33,34 @@ def test_bench_sim_json_carries_the_machine(capsys):
     assert records and all(r["machine"]["torch"] == torch.__version__ and r["machine"]["cpu_count"] for r in records)
 
 
-@pytest.mark.parametrize("name", ["sim", "learner", "transport", "e2e"])
+@pytest.mark.parametrize("name", ["sim", "policy", "learner", "transport", "e2e"])
 def test_every_bench_stamps_its_records_with_the_one_helper(name):
     module = importlib.import_module(f"zenav.deploy.bench.{name}")
     assert module.stamp is importlib.import_module("zenav.deploy.bench.provenance").stamp
     assert "stamp(records)" in inspect.getsource(module.run)
+
+
+def test_bench_policy_times_the_same_actions_in_numpy_and_torch(capsys):
+    """The two columns of `zenav bench policy` compute the same explore step, so their ratio compares
+    like with like; a run gives one record per profile and K, and start-up records when asked."""
+    import numpy as np
+
+    from zenav.actors.policy import Policy
+    from zenav.common.types import OBS_DIM
+    from zenav.deploy.bench.policy import _torch_act, random_weights, run
+
+    policy = Policy.from_weights(random_weights((16, 8)))
+    obs = np.random.default_rng(3).uniform(-1, 1, (5, OBS_DIM)).astype(np.float32)
+    ours = policy.act(obs, "explore", np.random.default_rng(7))
+    theirs = _torch_act(policy)(obs, np.random.default_rng(7))
+    assert ours.shape == (5, 2) and np.allclose(ours, theirs, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(ours, policy.act(obs, "explore", np.random.default_rng(8)))  # the noise is drawn
+
+    records = run(json_out=True, profiles=("small",), sizes=(1, 4), seconds=0.03, starts=0)
+    printed = json.loads(capsys.readouterr().out)
+    assert [(r["kind"], r["profile"], r["envs"]) for r in printed] == [("act", "small", 1), ("act", "small", 4)]
+    for record in records:
+        assert record["numpy_us"] > 0 and len(record["numpy_windows_us"]) == 5
+        assert record["ratio_torch_vs_numpy"] == pytest.approx(record["torch_us"] / record["numpy_us"])
+    with pytest.raises(ValueError, match="unknown profile"):
+        run(profiles=("huge",), starts=0)
