@@ -26,6 +26,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/zenav bench sim
+	$(BIN)/zenav bench policy
 	$(BIN)/zenav bench learner
 
 clean:

@@ -1,8 +1,8 @@
 """`zenav bench scaling`: the figures docs/SCALING.md is built from, measured on this machine.
 
-- actor: env steps/s one actor core gives flat out (the batched env with SLAM, the policy's
-  forward pass and the framing; a null sink, so no network and no learner), for K = 16 and 64
-  robots and three policy sizes;
+- actor: env steps/s one actor core gives flat out (the batched env with SLAM, the numpy policy's
+  forward pass with one BLAS thread and the framing; a null sink, so no network and no learner),
+  for K = 16 and 64 robots and three policy sizes;
 - learner: SAC gradient updates/s (fp32, a replay of 20 000 random rows) at 1 and 2 torch
   threads for the small profile's hidden (128, 128) and (256, 256) at batch 128 and the paper's
   (800, 600) at batch 256;
@@ -120,9 +120,12 @@ def actor_cores(updates_per_s: float, env_steps_per_core: float, ratio: float) -
 
 
 def run(json_out: bool = False) -> list[dict[str, Any]]:
+    from threadpoolctl import threadpool_limits
+
     from zenav.deploy.bench.provenance import stamp
 
-    records = [measure_actor(hidden, robots) for hidden in ((128, 128), (256, 256), (800, 600)) for robots in (16, 64)]
+    with threadpool_limits(limits=1):  # one actor core: one BLAS thread for its numpy policy, as an actor process sets it
+        records = [measure_actor(hidden, robots) for hidden in ((128, 128), (256, 256), (800, 600)) for robots in (16, 64)]
     import torch
 
     threads_before = torch.get_num_threads()
