@@ -11,7 +11,8 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	# torch first and pinned: 2.13.0 is a local CPU wheel here, anything else downloads GBs
+	# torch first and pinned to the version the project is tested with; on the development machines
+	# 2.13.0 resolves to a CPU build, while an unpinned torch would pull a CUDA build of several GB
 	$(BIN)/pip install --quiet "torch==2.13.0"
 	$(BIN)/pip install --quiet -e ".[dev]"
 	touch $(STAMP)

@@ -38,9 +38,9 @@ def _run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--algo", choices=["sac", "td3", "ddpg"], help="learning algorithm (default: sac)")
     p.add_argument("--reward", choices=["sparse", "slam", "dense"], help="reward function (default: dense)")
     p.add_argument("--profile", choices=["paper", "small"], help="network/batch profile (default: small; paper = Table 1)")
-    p.add_argument("--map", help="training map: train|sparse|cluttered|empty or a map YAML (default: train)")
+    p.add_argument("--map", help="training map: a built-in map (train|validation|sparse|cluttered|rooms|empty, each also X-dynamic), procedural:FAMILY[+FAMILY...] or a map YAML (default: train)")
     p.add_argument("--eval-map", dest="eval_map", help="unseen map for the greedy learning curve (default: validation)")
-    p.add_argument("--eval-every", dest="eval_every_steps", type=nonnegative_int, help="env steps between greedy evaluations (0: off)")
+    p.add_argument("--eval-every", dest="eval_every_steps", type=nonnegative_int, help="env steps between greedy evaluations on the eval map (0: off; default 20000)")
     p.add_argument("--steps", type=positive_int, help="budget in env steps (the run stops at it, at most one actor frame over)")
     p.add_argument("--minutes", type=positive_float, help="budget in wall-clock minutes (default budget: 10 minutes)")
     p.add_argument("--seed", type=nonnegative_int, help="random seed (default: 0)")
@@ -54,7 +54,8 @@ def _settings_flags(p: argparse.ArgumentParser) -> None:
     from zenav.learner.config import AlgoConfig, LearnerServiceConfig
 
     add_dataclass_flags(p, AlgoConfig, "algo", skip={"algo", "profile", "device", "seed"},
-                        title="algorithm settings (the [algo] table; --threads is the learner's torch threads)")
+                        title="algorithm settings (the [algo] table; --threads is the learner's torch threads)",
+                        shown_defaults={"bf16": "on where the hardware does bf16 natively, else off"})
     # the budget is --steps / --minutes (the same settings as [learner] max_env_steps / max_seconds)
     add_dataclass_flags(p, LearnerServiceConfig, "learner", skip={"max_env_steps", "max_seconds"},
                         title="learner service settings (the [learner] table)")

@@ -78,8 +78,11 @@ def _widths(text: str) -> tuple[int, ...]:
 
 
 def add_dataclass_flags(parser: argparse.ArgumentParser, cls: type, prefix: str, skip: set[str] | frozenset[str] = frozenset(),
-                        title: str | None = None) -> None:
-    """One flag per field of `cls` (except `skip`), stored as `<prefix>.<field>`, default None (= not given)."""
+                        title: str | None = None, shown_defaults: dict[str, str] | None = None) -> None:
+    """One flag per field of `cls` (except `skip`), stored as `<prefix>.<field>`, default None (= not given).
+
+    `shown_defaults`: the default a field's help names where the command fills in another value than
+    the dataclass's own (e.g. a run's bf16, chosen by the hardware)."""
     group = parser.add_argument_group(title or f"{cls.__name__} settings")
     docs = field_docs(cls)
     hints = typing.get_type_hints(cls)
@@ -95,6 +98,7 @@ def add_dataclass_flags(parser: argparse.ArgumentParser, cls: type, prefix: str,
         default = f.default if f.default is not dataclasses.MISSING else None
         doc = docs.get(f.name, "")
         shown = "set by algo/profile" if default is None and not optional else default
+        shown = (shown_defaults or {}).get(f.name, shown)
         help_text = f"{doc} (default: {shown})".replace("%", "%%")
         kwargs: dict[str, Any] = {"dest": f"{prefix}.{f.name}", "default": None, "help": help_text}
         if hint is bool:

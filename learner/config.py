@@ -74,9 +74,9 @@ class AlgoConfig:
     hidden: tuple[int, ...] | None = None  # Table 1
     """Hidden ReLU layer widths of actor and critics; paper (800, 600)."""
     actor_lr: float | None = None  # Table 1
-    """Adam learning rate of the actor: DDPG/TD3 1e-4, SAC 3e-4."""
+    """Adam learning rate of the actor: DDPG/TD3 1e-4, SAC 3e-4 (Table 1); 1e-3 for SAC at the small profile."""
     critic_lr: float | None = None  # Table 1
-    """Adam learning rate of the critic(s): DDPG/TD3 1e-3, SAC 3e-4."""
+    """Adam learning rate of the critic(s): DDPG/TD3 1e-3, SAC 3e-4 (Table 1); 1e-3 for SAC at the small profile."""
     alpha_lr: float | None = None
     """Adam learning rate of SAC's log-temperature (same as SAC's other rates)."""
     batch_size: int | None = None  # Table 1
@@ -131,7 +131,7 @@ class AlgoConfig:
     Not in the paper (off there). Ball et al. 2023 (RLPD) and Nauman et al. 2024 (BRO) use it to keep
     critics stable at high learning rates and update ratios."""
     bf16: bool = False
-    """Run matmuls under bf16 autocast (fp32 master weights, fp32 losses); ~2-4x faster on AMX CPUs."""
+    """Run matmuls under bf16 autocast (fp32 master weights, fp32 losses); ~2-4x faster on AMX CPUs (AMX / AVX512-BF16 CPUs and CUDA do bf16 natively)."""
     device: str = "cpu"
     """Torch device of the learner: "cpu" or "cuda" (an error if CUDA is not available)."""
     seed: int = 0
@@ -186,7 +186,7 @@ class LearnerServiceConfig:
     """How the learner paces, publishes, logs, checkpoints and stops (the algorithm's own settings are AlgoConfig)."""
 
     samples_per_insert: float | None = None
-    """Replay samples drawn per inserted transition (Reverb's unit); None: one batch per transition, i.e. one update per env step."""
+    """Replay samples drawn per inserted transition (Reverb's unit); None: one batch per transition, i.e. one update per env step, except for `zenav train`'s small-profile SAC, where None means half a batch (one update per two env steps)."""
     samples_per_insert_tolerance: float = 1000.0
     """How far, in transitions, the data may run ahead of or behind that ratio before actors wait or updates wait."""
     min_replay_size: int | None = None
@@ -218,7 +218,7 @@ class LearnerServiceConfig:
     episode_window: int = 100
     """Recent episodes the success / collision / timeout rates and mean return are taken over."""
     save_replay: bool = False
-    """Put the replay buffer's filled rows in checkpoints (~216 MB at 1e6 transitions), for an exact resume."""
+    """Put the replay buffer's filled rows in checkpoints (~214 MB at 1e6 transitions), for an exact resume."""
     max_updates: int | None = None
     """Stop after this many updates in total (a resumed run counts its earlier ones)."""
     max_env_steps: int | None = None

@@ -71,7 +71,7 @@ def add_parsers(sub) -> None:
     p = sub.add_parser("sim-robot", help="zenav's simulator behind ROS 2 topics (/scan, /odom, /cmd_vel) over Zenoh",
                        description="A simulated robot speaking ROS 2 over Zenoh, for trying `zenav drive` without a "
                                    "robot. With --goals N it runs N episodes like `zenav eval` and writes the results.")
-    p.add_argument("--map", default="sparse", help="train|sparse|cluttered|empty|FILE.yaml (default: sparse)")
+    p.add_argument("--map", default="sparse", help="a built-in map (train|validation|sparse|cluttered|rooms|empty, each also X-dynamic) or FILE.yaml (default: sparse)")
     p.add_argument("--goals", type=int, default=0,
                    help="run N episodes from the map's start to its first N goals (default 0: free-running robot)")
     p.add_argument("--speed", type=float, default=1.0, help="times real time (default 1: 10 Hz)")
