@@ -94,3 +94,25 @@ def test_the_fast_sac_default_is_one_update_per_two_env_steps_and_what_is_given_
     table1 = load_run_config(None, table1=True)  # `zenav experiment`: Table 1's SAC at the small profile
     assert table1.learner.samples_per_insert is None and table1.algo_config().actor_lr == 3e-4
     assert load_run_config(None, profile="paper").algo_config().buffer_size == 10**6
+
+
+def test_every_shipped_config_loads_and_the_worlds_config_is_the_experiments(tmp_path):
+    """configs/*.toml are what the README tells users to pass; configs/worlds.toml must stay the settings
+    of the experiment whose results it cites (docs/results/world/mix-stable.toml, with its training
+    world and budget)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    shipped = sorted((root / "configs").glob("*.toml"))
+    assert {p.name for p in shipped} >= {"paper.toml", "quick.toml", "worlds.toml"}
+    for path in shipped:
+        cfg = load_run_config(path, run_dir=str(tmp_path / path.stem))
+        assert cfg.eval_map == "validation", f"{path.name}: the learning curve must not use a test map"
+    worlds = load_run_config(root / "configs" / "worlds.toml", run_dir=str(tmp_path / "w"))
+    experiment = load_run_config(root / "docs" / "results" / "world" / "mix-stable.toml", run_dir=str(tmp_path / "w"),
+                                 profile="small", algo="sac", reward="dense", steps=160_000,
+                                 map="procedural:scattered+scattered+rooms+rooms+aisles+narrow")
+    assert worlds.map == experiment.map and worlds.budget() == experiment.budget()
+    assert worlds.algo_config() == experiment.algo_config()
+    assert worlds.learner == experiment.learner and worlds.env == experiment.env
+    assert worlds.algo_config().critic_layer_norm and worlds.algo_config().buffer_size == 300_000
