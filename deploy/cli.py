@@ -38,9 +38,9 @@ def _run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--algo", choices=["sac", "td3", "ddpg"], help="learning algorithm (default: sac)")
     p.add_argument("--reward", choices=["sparse", "slam", "dense"], help="reward function (default: dense)")
     p.add_argument("--profile", choices=["paper", "small"], help="network/batch profile (default: small; paper = Table 1)")
-    p.add_argument("--map", help="training map: train|sparse|cluttered|empty or a map YAML (default: train)")
+    p.add_argument("--map", help="training map: a built-in map (train|validation|sparse|cluttered|rooms|empty, each also X-dynamic), procedural:FAMILY[+FAMILY...] or a map YAML (default: train)")
     p.add_argument("--eval-map", dest="eval_map", help="unseen map for the greedy learning curve (default: validation)")
-    p.add_argument("--eval-every", dest="eval_every_steps", type=nonnegative_int, help="env steps between greedy evaluations (0: off)")
+    p.add_argument("--eval-every", dest="eval_every_steps", type=nonnegative_int, help="env steps between greedy evaluations on the eval map (0: off; default 20000)")
     p.add_argument("--steps", type=positive_int, help="budget in env steps (the run stops at it, at most one actor frame over)")
     p.add_argument("--minutes", type=positive_float, help="budget in wall-clock minutes (default budget: 10 minutes)")
     p.add_argument("--seed", type=nonnegative_int, help="random seed (default: 0)")
@@ -54,7 +54,8 @@ def _settings_flags(p: argparse.ArgumentParser) -> None:
     from zenav.learner.config import AlgoConfig, LearnerServiceConfig
 
     add_dataclass_flags(p, AlgoConfig, "algo", skip={"algo", "profile", "device", "seed"},
-                        title="algorithm settings (the [algo] table; --threads is the learner's torch threads)")
+                        title="algorithm settings (the [algo] table; --threads is the learner's torch threads)",
+                        shown_defaults={"bf16": "on where the hardware does bf16 natively, else off"})
     # the budget is --steps / --minutes (the same settings as [learner] max_env_steps / max_seconds)
     add_dataclass_flags(p, LearnerServiceConfig, "learner", skip={"max_env_steps", "max_seconds"},
                         title="learner service settings (the [learner] table)")
@@ -176,12 +177,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the learners' Zenoh endpoint, e.g. tcp/127.0.0.1:7460: a second experiment on the same machine "
                         "(other configs, same --data) needs a port of its own; not part of the results' settings")
 
-    p = sub.add_parser("bench", help="benchmarks: sim | learner | transport | e2e | soak | solve | scaling")
-    p.add_argument("what", choices=["sim", "learner", "transport", "e2e", "soak", "solve", "scaling"])
+    p = sub.add_parser("bench", help="benchmarks: sim | policy | learner | transport | e2e | soak | solve | scaling")
+    p.add_argument("what", choices=["sim", "policy", "learner", "transport", "e2e", "soak", "solve", "scaling"])
     p.add_argument("--minutes", type=positive_float, default=None,
                    help="soak: length of the sampled run (default 30); solve: training per seed (default 10)")
     p.add_argument("--json", action="store_true", help="print a JSON list of records")
-    p.add_argument("--seconds", type=positive_float, default=None, help="time budget per measurement (learner, e2e)")
+    p.add_argument("--seconds", type=positive_float, default=None, help="time budget per measurement (learner, policy, e2e)")
     p.add_argument("--world", action="store_true", help="sim: also time dynamics + 4 movers and procedural worlds")
     p.add_argument("--checkpoint", metavar="PATH", help="learner: also time this trained latest.pt with denormal "
                    "flushing off and on")
@@ -443,6 +444,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "sim":
         from zenav.deploy.bench.sim import run
         run(json_out=args.json, world=args.world)
+    elif args.what == "policy":
+        from zenav.deploy.bench.policy import run as run_policy
+        run_policy(json_out=args.json, **({"seconds": args.seconds} if args.seconds else {}))
     elif args.what == "learner":
         from zenav.deploy.bench.learner import run as run_learner
         run_learner(json_out=args.json, checkpoint=args.checkpoint, **({"seconds": args.seconds} if args.seconds else {}))
