@@ -29,9 +29,8 @@ import numpy as np
 from zenav.actors.policy import Policy, actor_shapes
 from zenav.common.types import ACT_DIM, OBS_DIM, WeightsMessage
 from zenav.deploy.bench.provenance import stamp
+from zenav.learner.config import PROFILES, algo_config
 
-PROFILES = {"small": (128, 128), "paper": (800, 600)}
-"""Hidden sizes of the two profiles (learner.config's PROFILES)."""
 SIZES = (1, 16, 64, 256)
 WINDOWS = 5
 STARTS = 5
@@ -88,7 +87,7 @@ def bench_act(profiles: Sequence[str], sizes: Sequence[int], window_s: float, wi
     """`act` records, numpy (and torch) windows interleaved at each profile and K."""
     records: list[dict[str, Any]] = []
     for profile in profiles:
-        hidden = PROFILES[profile]
+        hidden = tuple(algo_config("sac", profile).hidden)  # type: ignore[arg-type]
         policy = Policy.from_weights(random_weights(hidden))
         torch_act = _torch_act(policy) if with_torch else None
         for k in sizes:
@@ -147,7 +146,7 @@ def _have_torch() -> bool:
     return True
 
 
-def run(json_out: bool = False, profiles: Sequence[str] = tuple(PROFILES), sizes: Sequence[int] = SIZES,
+def run(json_out: bool = False, profiles: Sequence[str] = ("small", "paper"), sizes: Sequence[int] = SIZES,
         seconds: float = 1.65, starts: int = STARTS) -> list[dict[str, Any]]:
     """Measure, print (JSON list or a rich table) and return the records.
 
