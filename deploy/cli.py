@@ -196,7 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--peer", choices=["sb3", "none"], default="sb3",
                    help="solve: also time Stable-Baselines3's SAC the same way (default sb3)")
     p.add_argument("--keep-runs", metavar="DIR", help="solve: keep the run directories here (default: a temporary folder)")
-    p.add_argument("--table", action="store_true", help="solve: print the markdown table of the results in --out, train nothing")
+    p.add_argument("--table", action="store_true", help="solve: print the markdown tables of the results in --out (per run; validation success at the same update counts), train nothing")
 
     p = sub.add_parser("demo", help="a short scripted rollout rendered to a PNG (map, lidar, SLAM grid)")
     p.add_argument("--map", default="train")
@@ -460,9 +460,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from zenav.deploy.bench.scaling import run as run_scaling
         run_scaling(json_out=args.json)
     elif args.what == "solve":
-        from zenav.deploy.bench.solve import SolveError, parse_train_args, results_table, run as run_solve
+        from zenav.deploy.bench.solve import SolveError, parse_train_args, results_table, run as run_solve, updates_table
         if args.table:
             print(results_table(Path(args.out)))
+            print()
+            print(updates_table(Path(args.out)))
             return 0
         try:
             seeds = [int(part) for part in args.seeds.split(",") if part.strip()]

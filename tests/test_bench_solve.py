@@ -43,6 +43,25 @@ def test_summary_counts_a_seed_that_never_got_there_as_after_the_budget():
     assert json.loads(json.dumps(solve._jsonable(summary)))["95"]["max_t"] is None
 
 
+def test_success_at_updates_reads_every_run_after_the_same_training(tmp_path: Path):
+    curve = _curve([(30, 0.2), (60, 0.4), (90, 0.6), (120, 0.9)])  # snapshots at 0, 50, 100, 150 updates
+    assert solve.success_at_updates(curve, 100) == pytest.approx((0.2 + 0.4 + 0.6) / 3)  # the last three at or before
+    assert solve.success_at_updates(curve, 149) == pytest.approx((0.2 + 0.4 + 0.6) / 3)  # 150 is past the mark
+    assert solve.success_at_updates(curve, 150) == pytest.approx((0.4 + 0.6 + 0.9) / 3)
+    assert solve.success_at_updates(curve, 40) == pytest.approx(0.2)  # one snapshot so far: itself
+    assert solve.success_at_updates(curve, 151) is None  # this run never trained that long
+    # the table: a slow run (fewer updates in the same time) is read at the same training as a fast one
+    fast = {"label": "X", "kind": "zenav", "seed": 0, "curve": _curve([(30, 0.2), (60, 0.4), (90, 0.6), (120, 0.9)])}
+    slow = {"label": "X", "kind": "zenav", "seed": 1, "curve": _curve([(60, 0.3), (120, 0.5)])}  # 50 updates in 120 s
+    (tmp_path / "X").mkdir()
+    for r in (fast, slow):
+        (tmp_path / "X" / f"zenav-seed{r['seed']}.json").write_text(json.dumps(r))
+    rows = solve.updates_table(tmp_path, marks=(50, 150)).splitlines()
+    assert rows[2] == "| X | zenav | 0 | 1 | 30.0% | 63.3% |"  # 150 updates in 120 s
+    assert rows[3] == "| X | zenav | 1 | 0 | 40.0% | - |"
+    assert rows[4] == "| **X**, median | zenav | 2 seeds | | 35.0% | 63.3% (1/2) |"
+
+
 def test_bad_arguments_are_refused_with_a_reason(tmp_path: Path):
     with pytest.raises(solve.SolveError, match="seeds"):
         solve.run([], 1.0, 10.0, [], "x", tmp_path, peer="none")

@@ -43,6 +43,8 @@ from typing import Any
 import numpy as np
 
 THRESHOLDS = (0.80, 0.90, 0.95)
+UPDATE_MARKS = (20_000, 40_000, 60_000, 80_000, 100_000)
+"""Where `updates_table` reads each learning curve: the same training for every run, whatever the machine's speed."""
 VALIDATION = "validation"
 FINAL_MAPS = ("validation", "cluttered")
 
@@ -221,7 +223,9 @@ def _jsonable(value: Any) -> Any:
 
 
 def plot(out: Path) -> Path | None:
-    """out/solve.png: validation success against wall-clock minutes, one line per seed, a colour per label and kind."""
+    """out/solve.png: validation success, one line per seed, a colour per label and kind, against
+    wall-clock minutes (left: what a user waits) and against gradient updates (right: the same
+    training whatever the machine's speed, which on a shared VM can move by 2-3x between runs)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -230,23 +234,27 @@ def plot(out: Path) -> Path | None:
     files = sorted(out.glob("*/*-seed*.json"))
     if not files:
         return None
-    fig, ax = plt.subplots(figsize=(10, 4.8))
+    fig, (ax, by_updates) = plt.subplots(1, 2, figsize=(14, 4.8), sharey=True)
     colours: dict[str, Any] = {}
     for path in files:
         rec = json.loads(path.read_text())
         name = f"{rec['label']} ({rec['kind']})"
+        first = name not in colours
         colour = colours.setdefault(name, f"C{len(colours) % 10}")
         pts = sorted(rec["curve"], key=lambda p: p["t"])
         ax.plot([p["t"] / 60 for p in pts], [100 * p["success"] for p in pts], color=colour, alpha=0.8,
-                label=name if colours[name] == colour and name not in ax.get_legend_handles_labels()[1] else None)
-    for th in THRESHOLDS:
-        ax.axhline(100 * th, color="grey", lw=0.6, ls=":")
+                label=name if first else None)
+        by_updates.plot([p["updates"] / 1000 for p in pts], [100 * p["success"] for p in pts], color=colour, alpha=0.8)
+    for axis in (ax, by_updates):
+        for th in THRESHOLDS:
+            axis.axhline(100 * th, color="grey", lw=0.6, ls=":")
+        axis.grid(alpha=0.3)
     ax.set_xlabel("wall-clock minutes from launch")
+    by_updates.set_xlabel("thousands of gradient updates")
     ax.set_ylabel(f"greedy success on {VALIDATION} (64 goals), %")
     ax.set_ylim(0, 101)
-    ax.grid(alpha=0.3)
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    ax.set_title("zenav bench solve: one line per seed")
+    by_updates.legend(*ax.get_legend_handles_labels(), loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
+    fig.suptitle("zenav bench solve: one line per seed")
     fig.tight_layout()
     path = out / "solve.png"
     fig.savefig(path, dpi=110)
@@ -369,4 +377,45 @@ def results_table(out: Path) -> str:
                     f"{100 * max(p['success'] for p in curve):.1f}% | {100 * last3:.1f}% | {100 * r['final']['validation']['success']:.1f}% | "
                     f"{reach} | {100 * r['final']['cluttered']['success']:.1f}% | "
                     + (f"{100 * r['selected']['cluttered']:.1f}% ({r['selected']['t']:.0f} s) |" if "selected" in r else "- |"))
+    return "\n".join(rows)
+
+
+def success_at_updates(curve: list[dict[str, Any]], mark: int, last: int = 3) -> float | None:
+    """The mean validation success of the `last` snapshots taken at or before `mark` updates (fewer
+    when fewer were taken; a single snapshot moves by 10-20 points from one to the next); None
+    when the run never got that far (its last snapshot has fewer updates) or had no snapshot by then."""
+    points = sorted(curve, key=lambda p: p["updates"])
+    if not points or points[-1]["updates"] < mark:
+        return None
+    before = [p["success"] for p in points if p["updates"] <= mark][-last:]
+    return float(np.mean(before)) if before else None
+
+
+def updates_table(out: Path, marks: tuple[int, ...] = UPDATE_MARKS) -> str:
+    """A markdown table of each run's validation success at the same numbers of gradient updates
+    (`success_at_updates`: the mean of the last three snapshots at or before each mark).
+
+    A shared 2-core VM's speed can move by 2-3x between runs of ten minutes, so the times of the
+    main table mix the config with the machine's mood; the success after N updates does not
+    (it still depends on the env steps per update, which a config fixes). One row per run with its
+    updates per second over the run, then per config the median over its seeds of the runs that got
+    that far ("n/k" seeds when not all did)."""
+    header = ["config", "kind", "seed", "updates/s", *(f"val. by {m // 1000}k updates" for m in marks)]
+    rows = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    by_config: dict[tuple[str, str], list[list[float | None]]] = {}
+    for path in sorted(Path(out).glob("*/*-seed*.json")):
+        r = json.loads(path.read_text())
+        curve = sorted(r["curve"], key=lambda p: p["t"])
+        values = [success_at_updates(curve, m) for m in marks]
+        by_config.setdefault((r["label"], r["kind"]), []).append(values)
+        rate = curve[-1]["updates"] / curve[-1]["t"] if curve and curve[-1]["t"] > 0 else 0.0
+        rows.append(f"| {r['label']} | {r['kind']} | {r['seed']} | {rate:.0f} | "
+                    + " | ".join("-" if v is None else f"{100 * v:.1f}%" for v in values) + " |")
+    for (label, kind), runs in by_config.items():
+        cells = []
+        for column in zip(*runs):
+            got = [v for v in column if v is not None]
+            cell = f"{100 * float(np.median(got)):.1f}%" if got else "-"
+            cells.append(cell if len(got) == len(column) or not got else f"{cell} ({len(got)}/{len(column)})")
+        rows.append(f"| **{label}**, median | {kind} | {len(runs)} seeds | | " + " | ".join(cells) + " |")
     return "\n".join(rows)
