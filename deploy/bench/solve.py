@@ -24,7 +24,9 @@ run's final policy has about 1% more training time behind it (7 s of 600).
 
 Results are resumable: each (label, kind, seed) is written to `<out>/<label>/<kind>-seed<k>.json`
 as it finishes and skipped when the file is there; `<out>/<label>/summary.json` holds the
-medians and ranges and `<out>/solve.png` the curves of every label in `<out>`.
+medians and ranges and `<out>/solve.png` the curves of every label in `<out>`, against minutes
+and against updates. `--table` prints, from the files alone, a row per run and the validation
+success at the same numbers of updates (`updates_table`), which the machine's speed does not move.
 """
 
 from __future__ import annotations
