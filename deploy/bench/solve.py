@@ -227,7 +227,7 @@ def _jsonable(value: Any) -> Any:
 def plot(out: Path) -> Path | None:
     """out/solve.png: validation success, one line per seed, a colour per label and kind, against
     wall-clock minutes (left: what a user waits) and against gradient updates (right: the same
-    training whatever the machine's speed, which on a shared VM can move by 2-3x between runs)."""
+    training whatever the machine's speed, which on a shared VM can move by 2-4x between runs)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -397,7 +397,7 @@ def updates_table(out: Path, marks: tuple[int, ...] = UPDATE_MARKS) -> str:
     """A markdown table of each run's validation success at the same numbers of gradient updates
     (`success_at_updates`: the mean of the last three snapshots at or before each mark).
 
-    A shared 2-core VM's speed can move by 2-3x between runs of ten minutes, so the times of the
+    A shared 2-core VM's speed can move by 2-4x between runs of ten minutes, so the times of the
     main table mix the config with the machine's mood; the success after N updates does not
     (it still depends on the env steps per update, which a config fixes). One row per run with its
     updates per second over the run, then per config the median over its seeds of the runs that got
