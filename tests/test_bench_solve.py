@@ -52,14 +52,22 @@ def test_success_at_updates_reads_every_run_after_the_same_training(tmp_path: Pa
     assert solve.success_at_updates(curve, 151) is None  # this run never trained that long
     # the table: a slow run (fewer updates in the same time) is read at the same training as a fast one
     fast = {"label": "X", "kind": "zenav", "seed": 0, "curve": _curve([(30, 0.2), (60, 0.4), (90, 0.6), (120, 0.9)])}
-    slow = {"label": "X", "kind": "zenav", "seed": 1, "curve": _curve([(60, 0.3), (120, 0.5)])}  # 50 updates in 120 s
+    slow = {"label": "X", "kind": "zenav", "seed": 1, "curve": _curve([(60, 0.3), (120, 0.5)]),  # 50 updates in 120 s
+            "cpu_probe_gflops": {"before": 30.04, "after": 9.96}}  # the machine slowed during the run
     (tmp_path / "X").mkdir()
     for r in (fast, slow):
         (tmp_path / "X" / f"zenav-seed{r['seed']}.json").write_text(json.dumps(r))
     rows = solve.updates_table(tmp_path, marks=(50, 150)).splitlines()
-    assert rows[2] == "| X | zenav | 0 | 1 | 30.0% | 63.3% |"  # 150 updates in 120 s
-    assert rows[3] == "| X | zenav | 1 | 0 | 40.0% | - |"
-    assert rows[4] == "| **X**, median | zenav | 2 seeds | | 35.0% | 63.3% (1/2) |"
+    assert rows[2] == "| X | zenav | 0 | 1 | - | 30.0% | 63.3% |"  # 150 updates in 120 s; a record without a probe
+    assert rows[3] == "| X | zenav | 1 | 0 | 30.0 / 10.0 | 40.0% | - |"
+    assert rows[4] == "| **X**, median | zenav | 2 seeds | | | 35.0% | 63.3% (1/2) |"
+
+
+def test_cpu_probe_counts_the_flops_of_its_matrix_products(monkeypatch):
+    clock = iter([0.0, 0.0, 0.5, 1.0])  # the probe's start, then one check after each batch of 20 products
+    monkeypatch.setattr(solve.time, "perf_counter", lambda: next(clock))
+    # 40 products of 128 x 128 matrices (2 * 128^3 flops each) in 1.0 s of the fake clock
+    assert solve.cpu_probe(seconds=1.0) == pytest.approx(40 * 2 * 128**3 / 1e9)
 
 
 def test_bad_arguments_are_refused_with_a_reason(tmp_path: Path):
@@ -94,6 +102,7 @@ def test_a_tiny_real_run_gives_a_curve_finals_a_summary_and_a_figure(tmp_path: P
     assert record["selected"]["t"] == max(p["t"] for p in record["curve"] if p["success"] == best)
     assert 0.0 <= record["selected"]["cluttered"] <= 1.0 and "| cluttered, best-on-val. snapshot |" in solve.results_table(out)
     assert summary["zenav"]["seeds"] == [0] and (out / "solve.png").stat().st_size > 1000
+    assert all(record["cpu_probe_gflops"][when] > 0.1 for when in ("before", "after"))  # the machine's speed beside the run
     # resumable: a second call with the same label and settings finds the seed done and trains nothing
     again = solve.run([0], 0.25, 5.0, ["--hidden", "32,32", "--learning-starts", "200"], "tiny", out, peer="none", episodes=8)
     assert again["zenav"] == summary["zenav"]

@@ -137,6 +137,24 @@ def evaluate_run(kind: str, run_dir: Path, launched: float, episodes: int, env_c
             "selected": selected}
 
 
+def cpu_probe(seconds: float = 1.0, n: int = 128) -> float:
+    """GFLOP/s of one BLAS thread multiplying n x n float32 matrices for `seconds`: a gauge of the
+    shared VM's speed at that moment, taken before and after each training run (its record's
+    `cpu_probe_gflops`), so a slow phase of the machine shows in the data beside the run it slowed."""
+    from threadpoolctl import threadpool_limits
+
+    rng = np.random.default_rng(0)
+    a, b = rng.random((n, n), dtype=np.float32), rng.random((n, n), dtype=np.float32)
+    with threadpool_limits(limits=1):
+        a @ b
+        count, t0 = 0, time.perf_counter()
+        while (elapsed := time.perf_counter() - t0) < seconds:
+            for _ in range(20):
+                a @ b
+            count += 20
+    return 2 * n**3 * count / elapsed / 1e9
+
+
 def _run_logged(argv: list[str], log_path: Path, deadline_s: float) -> None:
     with log_path.open("w") as out:
         proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT)
@@ -294,6 +312,7 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
                 continue
             run_dir = scratch / f"{label}-{kind}-seed{seed}-{int(time.time())}"
             print(f"{label} {kind} seed {seed}: training {minutes} min in {run_dir} ...", file=sys.stderr, flush=True)
+            probe_before = cpu_probe()
             t0 = time.time()
             if kind == "zenav":
                 launched = train_zenav(seed, minutes, snapshot_every, train_args, run_dir)
@@ -304,11 +323,13 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
                 launched = train_sb3(seed, minutes, snapshot_every, settings, run_dir)  # type: ignore[arg-type]
                 env_cfg = EnvConfig(map=settings["map"], reward=settings["reward"])  # type: ignore[index]
             trained_s = time.time() - t0
+            probe = {"before": round(probe_before, 2), "after": round(cpu_probe(), 2)}
             print(f"{label} {kind} seed {seed}: evaluating its snapshots on {VALIDATION} ...", file=sys.stderr, flush=True)
             evaluated = evaluate_run(kind, run_dir, launched, episodes, env_cfg,
                                      log=lambda line: print(line, file=sys.stderr, flush=True))
             record = {"label": label, "kind": kind, "seed": seed, "minutes": minutes, "snapshot_every_s": snapshot_every,
                       "train_args": train_args if kind == "zenav" else settings, "train_wall_s": round(trained_s, 1),
+                      "cpu_probe_gflops": probe,
                       **evaluated, "machine": machine_info()}
             path.write_text(json.dumps(_jsonable(record), indent=1))
             results[kind].append(record)
@@ -401,8 +422,10 @@ def updates_table(out: Path, marks: tuple[int, ...] = UPDATE_MARKS) -> str:
     main table mix the config with the machine's mood; the success after N updates does not
     (it still depends on the env steps per update, which a config fixes). One row per run with its
     updates per second over the run, then per config the median over its seeds of the runs that got
-    that far ("n/k" seeds when not all did)."""
-    header = ["config", "kind", "seed", "updates/s", *(f"val. by {m // 1000}k updates" for m in marks)]
+    that far ("n/k" seeds when not all did). The CPU probe column (`cpu_probe`, before and after
+    the run) shows the machine's phase where the record has it."""
+    header = ["config", "kind", "seed", "updates/s", "CPU probe before / after (GFLOP/s)",
+              *(f"val. by {m // 1000}k updates" for m in marks)]
     rows = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     by_config: dict[tuple[str, str], list[list[float | None]]] = {}
     for path in sorted(Path(out).glob("*/*-seed*.json")):
@@ -411,7 +434,9 @@ def updates_table(out: Path, marks: tuple[int, ...] = UPDATE_MARKS) -> str:
         values = [success_at_updates(curve, m) for m in marks]
         by_config.setdefault((r["label"], r["kind"]), []).append(values)
         rate = curve[-1]["updates"] / curve[-1]["t"] if curve and curve[-1]["t"] > 0 else 0.0
-        rows.append(f"| {r['label']} | {r['kind']} | {r['seed']} | {rate:.0f} | "
+        probe = r.get("cpu_probe_gflops")  # absent from records made before the probe existed
+        probe_cell = f"{probe['before']:.1f} / {probe['after']:.1f}" if probe else "-"
+        rows.append(f"| {r['label']} | {r['kind']} | {r['seed']} | {rate:.0f} | {probe_cell} | "
                     + " | ".join("-" if v is None else f"{100 * v:.1f}%" for v in values) + " |")
     for (label, kind), runs in by_config.items():
         cells = []
@@ -419,5 +444,5 @@ def updates_table(out: Path, marks: tuple[int, ...] = UPDATE_MARKS) -> str:
             got = [v for v in column if v is not None]
             cell = f"{100 * float(np.median(got)):.1f}%" if got else "-"
             cells.append(cell if len(got) == len(column) or not got else f"{cell} ({len(got)}/{len(column)})")
-        rows.append(f"| **{label}**, median | {kind} | {len(runs)} seeds | | " + " | ".join(cells) + " |")
+        rows.append(f"| **{label}**, median | {kind} | {len(runs)} seeds | | | " + " | ".join(cells) + " |")
     return "\n".join(rows)
