@@ -40,7 +40,7 @@ DEFAULT_RUN = "zenav"
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where a local learner listens and actors connect when no endpoint is given."""
 TABLE1_ALGO: dict[str, dict[str, Any]] = {
-    "sac": {"actor_lr": 3e-4, "critic_lr": 3e-4, "alpha_lr": 3e-4, "prioritized": False},
+    "sac": {"actor_lr": 3e-4, "critic_lr": 3e-4, "alpha_lr": 3e-4, "prioritized": False, "n_step": 1},
     "td3": {"prioritized": False}, "ddpg": {"prioritized": False},
 }
 """What `table1=True` pins unless the config names it: the small profile's fast SAC back to Table 1."""

@@ -14,11 +14,11 @@ Profiles:
   `zenav experiment`).
 - ``small``: `zenav train`'s default, for quick local runs and tests: hidden (128, 128), batch 128,
   buffer 100_000, learning_starts 1_000. SAC there is the fast SAC `zenav bench solve` chose on the
-  validation map: learning rates 1e-3 and prioritized replay (`_PER_PROFILE_ALGO`; the run adds one
+  validation map: learning rates 1e-3, prioritized replay and 3-step returns (`_PER_PROFILE_ALGO`; the run adds one
   update per two env steps, zenav.deploy.runconfig). TD3 and DDPG keep Table 1's rates and uniform replay.
 
-Two "levers" from Ape-X, neither in the paper: `n_step` returns (default 1 everywhere) and
-`prioritized` replay (Ape-X's alpha 0.6, beta 0.4; on only for the small profile's SAC).
+Two "levers" from Ape-X, neither in the paper, both on only for the small profile's SAC: `n_step`
+returns (3 there, 1 everywhere else) and `prioritized` replay (Ape-X's alpha 0.6, beta 0.4).
 
 `AlgoConfig.bf16` is off (fp32, what the paper ran); a run (zenav.deploy.runconfig.RunConfig)
 turns it on by default where the hardware does bf16 matmuls natively (AMX / AVX512-BF16 CPUs,
@@ -54,13 +54,14 @@ _PER_PROFILE: dict[str, dict[str, Any]] = {
     "small": {"hidden": (128, 128), "batch_size": 128, "buffer_size": 100_000, "learning_starts": 1_000},
 }
 # The fast default of `zenav train` (SAC at the small profile), chosen with `zenav bench solve` on the
-# validation map (docs/results/solve/): learning rates 1e-3 for actor, critic and temperature, and proportional prioritized replay.
+# validation map (docs/results/solve/): learning rates 1e-3 for actor, critic and temperature, proportional prioritized
+# replay and 3-step returns.
 # Every other algorithm and profile keeps Table 1's rates and uniform replay.
 _PER_PROFILE_ALGO: dict[tuple[str, str], dict[str, Any]] = {
-    ("small", "sac"): {"actor_lr": 1e-3, "critic_lr": 1e-3, "alpha_lr": 1e-3, "prioritized": True},
+    ("small", "sac"): {"actor_lr": 1e-3, "critic_lr": 1e-3, "alpha_lr": 1e-3, "prioritized": True, "n_step": 3},
 }
-_DEFAULTS_ELSEWHERE: dict[str, Any] = {"alpha_lr": 3e-4, "prioritized": False}
-"""What alpha_lr and prioritized are outside the table above (SAC's Table 1 rate; uniform replay)."""
+_DEFAULTS_ELSEWHERE: dict[str, Any] = {"alpha_lr": 3e-4, "prioritized": False, "n_step": 1}
+"""What alpha_lr, prioritized and n_step are outside the table above (SAC's Table 1 rate; uniform replay; one-step targets)."""
 
 
 @dataclass
@@ -99,10 +100,11 @@ class AlgoConfig:
     """SAC's temperature before tuning (SB3's and CleanRL's starting value)."""
     exploration_noise: float = 0.1
     """Std of the Gaussian noise TD3/DDPG actors add to their actions while exploring."""
-    n_step: int = 1
+    n_step: int | None = None
     """Steps per return in the critic target: r_t + ... + gamma^(n-1) r_(t+n-1) + gamma^n Q'(s_(t+n)).
 
-    1 is the paper's one-step target (Table 1); Ape-X (Horgan et al. 2018) uses 3. Actors compute the
+    1 is the paper's one-step target (Table 1), the default everywhere but the small profile's SAC,
+    which uses 3 (as Ape-X, Horgan et al. 2018). Actors compute the
     returns (they learn n and gamma from the weights' meta); an episode that ends inside the window
     gives its last rows fewer steps, each with its own discount gamma^m."""
     learning_starts: int | None = None

@@ -61,11 +61,13 @@ def test_table1_values():
         assert (cfg.hidden, cfg.batch_size, cfg.gamma, cfg.tau, cfg.buffer_size) == ((800, 600), 256, 0.99, 0.005, 10**6)
     assert AlgoConfig(algo="td3").critic_lr == 1e-3  # direct construction (TOML) gets the same table
     assert (sac.alpha_lr, sac.prioritized, sac.n_step) == (3e-4, False, 1)  # the paper: uniform replay, one-step targets
-    fast = algo_config("sac", "small")  # zenav train's fast SAC: smaller networks, rates 1e-3, prioritized replay
-    assert (fast.hidden, fast.batch_size, fast.actor_lr, fast.critic_lr, fast.alpha_lr, fast.prioritized) == (
-        (128, 128), 128, 1e-3, 1e-3, 1e-3, True)
+    fast = algo_config("sac", "small")  # zenav train's fast SAC: smaller networks, rates 1e-3, prioritized replay, 3-step returns
+    assert (fast.hidden, fast.batch_size, fast.actor_lr, fast.critic_lr, fast.alpha_lr, fast.prioritized, fast.n_step) == (
+        (128, 128), 128, 1e-3, 1e-3, 1e-3, True, 3)
     small_td3 = algo_config("td3", "small")  # other algorithms keep Table 1's rates and uniform replay at small
-    assert (small_td3.hidden, small_td3.actor_lr, small_td3.critic_lr, small_td3.prioritized) == ((128, 128), 1e-4, 1e-3, False)
+    assert (small_td3.hidden, small_td3.actor_lr, small_td3.critic_lr, small_td3.prioritized, small_td3.n_step) == (
+        (128, 128), 1e-4, 1e-3, False, 1)
+    assert algo_config("sac", "small", n_step=1).n_step == 1
     assert algo_config("sac", "small", prioritized=False, actor_lr=3e-4).actor_lr == 3e-4  # explicit settings win
     assert algo_config("td3", critic_lr=5e-4).critic_lr == 5e-4
 

@@ -83,6 +83,7 @@ def test_peer_gets_the_zenav_runs_network_batch_and_rates():
     settings = solve.peer_settings(["--hidden", "64,64", "--batch-size", "64"])
     assert settings["hidden"] == [64, 64] and settings["batch_size"] == 64 and settings["buffer_size"] == 100_000
     assert settings["lr"] == 1e-3 and settings["target_entropy"] == -3.0 and settings["map"] == "train"
+    assert settings["n_step"] == 3 and solve.peer_settings(["--n-step", "1"])["n_step"] == 1  # SB3 gets the same returns
     with pytest.raises(solve.SolveError, match="one learning rate"):
         solve.peer_settings(["--critic-lr", "3e-4"])
 
@@ -103,6 +104,9 @@ def test_a_tiny_real_run_gives_a_curve_finals_a_summary_and_a_figure(tmp_path: P
     assert 0.0 <= record["selected"]["cluttered"] <= 1.0 and "| cluttered, best-on-val. snapshot |" in solve.results_table(out)
     assert summary["zenav"]["seeds"] == [0] and (out / "solve.png").stat().st_size > 1000
     assert all(record["cpu_probe_gflops"][when] > 0.1 for when in ("before", "after"))  # the machine's speed beside the run
+    resolved = record["resolved"]  # what the flags and the defaults of the day resolved to
+    assert resolved["algo"]["hidden"] == [32, 32] and resolved["algo"]["learning_starts"] == 200
+    assert resolved["algo"]["n_step"] == 3 and resolved["samples_per_insert"] == 64.0 and resolved["map"] == "train"
     # resumable: a second call with the same label and settings finds the seed done and trains nothing
     again = solve.run([0], 0.25, 5.0, ["--hidden", "32,32", "--learning-starts", "200"], "tiny", out, peer="none", episodes=8)
     assert again["zenav"] == summary["zenav"]

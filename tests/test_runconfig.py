@@ -87,12 +87,13 @@ def test_the_fast_sac_default_is_one_update_per_two_env_steps_and_what_is_given_
     cfg = load_run_config(None)  # `zenav train` with nothing given: SAC, small profile
     algo = cfg.algo_config()
     assert cfg.learner.samples_per_insert == 0.5 * algo.batch_size == 64.0
-    assert algo.buffer_size == 100_000 and algo.prioritized and algo.actor_lr == 1e-3
+    assert algo.buffer_size == 100_000 and algo.prioritized and algo.actor_lr == 1e-3 and algo.n_step == 3
     given = load_run_config(None, algo_flags={"buffer_size": 300_000}, learner_flags={"samples_per_insert": 32.0})
     assert given.learner.samples_per_insert == 32.0 and given.algo_config().buffer_size == 300_000
     assert load_run_config(None, algo="td3").learner.samples_per_insert is None  # TD3: one update per env step
     table1 = load_run_config(None, table1=True)  # `zenav experiment`: Table 1's SAC at the small profile
     assert table1.learner.samples_per_insert is None and table1.algo_config().actor_lr == 3e-4
+    assert table1.algo_config().n_step == 1  # the grid compares one-step targets, as the paper
     assert load_run_config(None, profile="paper").algo_config().buffer_size == 10**6
 
 
@@ -110,7 +111,7 @@ def test_every_shipped_config_loads_and_the_worlds_config_is_the_experiments(tmp
         assert cfg.eval_map == "validation", f"{path.name}: the learning curve must not use a test map"
     worlds = load_run_config(root / "configs" / "worlds.toml", run_dir=str(tmp_path / "w"))
     experiment = load_run_config(root / "docs" / "results" / "world" / "mix-stable.toml", run_dir=str(tmp_path / "w"),
-                                 profile="small", algo="sac", reward="dense", steps=160_000,
+                                 profile="small", algo="sac", reward="dense", steps=160_000, table1=True,  # as `zenav experiment` loads it
                                  map="procedural:scattered+scattered+rooms+rooms+aisles+narrow")
     assert worlds.map == experiment.map and worlds.budget() == experiment.budget()
     assert worlds.algo_config() == experiment.algo_config()

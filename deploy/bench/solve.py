@@ -14,8 +14,8 @@ on `cluttered` too (`selected`).
 
 The peer (`--peer sb3`, on by default): Stable-Baselines3's SAC on the single Gymnasium env
 (`zenav/Nav-v0`, train map, dense reward), the same hidden sizes, batch, replay capacity,
-warm-up, learning rate and target entropy as the zenav run, one update per env step (SB3's
-default), the same wall clock, snapshotted and evaluated the same way (its `predict(...,
+warm-up, learning rate, target entropy and n-step returns as the zenav run (uniform replay: SB3's
+SAC has no prioritized replay), one update per env step (SB3's default), the same wall clock, snapshotted and evaluated the same way (its `predict(...,
 deterministic=True)` drives the same episodes). Its process runs alone on the machine, like
 each zenav run. The times to 80/90/95% count from each process's launch for both. The budgets
 differ by zenav's start-up: `zenav train --minutes M` counts M from its learner's start (~7 s after
@@ -180,6 +180,20 @@ def train_zenav(seed: int, minutes: float, snapshot_every: float, train_args: li
     return launched
 
 
+def resolved_settings(run_dir: Path) -> dict[str, Any]:
+    """What a zenav run's defaults and flags resolved to (from its config.json): the algorithm's settings
+    and the update-to-data ratio, so a record still says what ran after the defaults change."""
+    import dataclasses
+
+    from zenav.common.config import from_dict
+    from zenav.deploy.runconfig import RunConfig
+
+    saved = run_dir / "config.json"
+    cfg = from_dict(RunConfig, json.loads(saved.read_text()), str(saved))
+    algo = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cfg.algo_config()).items()}
+    return {"algo": algo, "samples_per_insert": cfg.learner.samples_per_insert, "map": cfg.map, "reward": cfg.reward}
+
+
 def peer_settings(train_args: list[str]) -> dict[str, Any]:
     """The algorithm settings the zenav run used (its RunConfig with the same flags), for the SB3 peer."""
     from zenav.deploy.cli import _run_config, build_parser
@@ -194,7 +208,7 @@ def peer_settings(train_args: list[str]) -> dict[str, Any]:
                          f"{algo.actor_lr}, {algo.critic_lr} and {algo.alpha_lr} (use --peer none, or one rate)")
     return {"hidden": list(algo.hidden), "batch_size": algo.batch_size, "buffer_size": algo.buffer_size,
             "learning_starts": algo.learning_starts, "lr": algo.actor_lr, "gamma": algo.gamma, "tau": algo.tau,
-            "target_entropy": algo.target_entropy, "map": cfg.map, "reward": cfg.reward}
+            "target_entropy": algo.target_entropy, "n_step": algo.n_step, "map": cfg.map, "reward": cfg.reward}
 
 
 def train_sb3(seed: int, minutes: float, snapshot_every: float, settings: dict[str, Any], run_dir: Path) -> float:
@@ -330,6 +344,7 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
             record = {"label": label, "kind": kind, "seed": seed, "minutes": minutes, "snapshot_every_s": snapshot_every,
                       "train_args": train_args if kind == "zenav" else settings, "train_wall_s": round(trained_s, 1),
                       "cpu_probe_gflops": probe,
+                      **({"resolved": resolved_settings(run_dir)} if kind == "zenav" else {}),
                       **evaluated, "machine": machine_info()}
             path.write_text(json.dumps(_jsonable(record), indent=1))
             results[kind].append(record)

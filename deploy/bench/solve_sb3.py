@@ -2,7 +2,8 @@
 
 Stable-Baselines3's SAC on the single Gymnasium env `zenav/Nav-v0` with the settings the zenav
 run used (hidden sizes, batch, replay capacity, warm-up, learning rate, gamma, tau, target
-entropy), one gradient update per env step (SB3's default `train_freq=1, gradient_steps=1`),
+entropy, and n-step returns through SB3's `NStepReplayBuffer` when `n_step` > 1), uniform replay
+(SB3's SAC has no prioritized replay), one gradient update per env step (SB3's default `train_freq=1, gradient_steps=1`),
 torch's default thread count, until `seconds` after `launched` (the wall clock of the parent's
 launch, so start-up counts as it does for zenav). Every `snapshot_every` seconds it saves the
 model (`snapshots/s<seconds>.zip`, without its replay buffer) and its counters beside it.
@@ -29,7 +30,13 @@ def main(spec: dict[str, Any]) -> int:
     snaps.mkdir(parents=True, exist_ok=True)
     launched, budget, every = float(spec["launched"]), float(spec["seconds"]), float(spec["snapshot_every"])
     env = gym.make("zenav/Nav-v0", map=spec["map"], reward=spec["reward"])
-    model = SAC("MlpPolicy", env, learning_rate=spec["lr"], buffer_size=int(spec["buffer_size"]),
+    n_step = int(spec.get("n_step", 1))  # specs written before the peer took n-step returns are one-step
+    replay: dict[str, Any] = {}
+    if n_step > 1:
+        from stable_baselines3.common.buffers import NStepReplayBuffer
+
+        replay = {"replay_buffer_class": NStepReplayBuffer, "replay_buffer_kwargs": {"n_steps": n_step, "gamma": spec["gamma"]}}
+    model = SAC("MlpPolicy", env, learning_rate=spec["lr"], buffer_size=int(spec["buffer_size"]), **replay,
                 learning_starts=int(spec["learning_starts"]), batch_size=int(spec["batch_size"]), tau=spec["tau"],
                 gamma=spec["gamma"], target_entropy=float(spec["target_entropy"]), seed=int(spec["seed"]),
                 policy_kwargs={"net_arch": list(spec["hidden"])}, device="cpu", verbose=0)
