@@ -285,6 +285,11 @@ def cmd_learner(args: argparse.Namespace) -> int:
         if not (Path(args.resume) / "latest.pt").exists() and not args.fresh:
             raise ConfigError(f"{args.resume}: no latest.pt to resume from; add --fresh to train this run directory from zero")
         cfg = from_dict(RunConfig, json.loads(saved.read_text()), str(saved))
+        latest = Path(args.resume) / "latest.pt"
+        if latest.exists() and not args.fresh:  # learn on with the settings it learned with, whatever today's defaults
+            from zenav.learner.checkpoint import load_checkpoint, resumed_algo_settings
+
+            cfg.algo_overrides = {**resumed_algo_settings(load_checkpoint(latest)), **cfg.algo_overrides}
         budget = {k: getattr(args, k) for k in ("steps", "minutes") if getattr(args, k) is not None}
         cfg = dataclasses.replace(cfg, **budget)
         threads = dataclass_flags(args, "algo").get("threads")

@@ -171,6 +171,14 @@ def check_compatible(checkpoint: dict[str, Any], algorithm: Any, ignore: tuple[s
         raise CheckpointError("checkpoint config does not match this learner's: " + "; ".join(differing))
 
 
+def resumed_algo_settings(checkpoint: dict[str, Any]) -> dict[str, Any]:
+    """The [algo] settings a resumed run keeps from its checkpoint: everything it learned with, so a default
+    changed since (the small SAC's n_step, say) does not refuse the resume; not algo, profile and seed (the
+    run's own fields) nor the runtime-only ones, which a resumed run may change."""
+    saved = {**BEFORE_SETTINGS_EXISTED, **checkpoint.get("algo_config", {})}
+    return {key: value for key, value in saved.items() if key not in (*RUNTIME_ONLY, "algo", "profile", "seed")}
+
+
 BEFORE_SETTINGS_EXISTED: dict[str, Any] = {
     "n_step": 1, "prioritized": False, "per_alpha": 0.6, "per_beta": 0.4, "per_beta_updates": 100_000, "per_eps": 1e-6,
 }

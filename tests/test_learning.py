@@ -4,9 +4,9 @@ The run is the real single-process training path (`zenav train --transport inpro
 in-process transport through the codec, replay, ratio-gated SAC updates, greedy evaluation on
 the map's 64 fixed goals. A random policy reaches 7.8% of those goals (measured below).
 
-The run uses 3-step returns (`--n-step 3`, the actors computing them): with one-step returns 6 000
-env steps gave 19-36% in four seeds and about one run in three stayed at random's level, a margin
-too thin for a test; with three-step returns four seeds gave 31-97% (median 84%).
+The run uses 3-step returns (the small SAC's default, computed in the actors): with one-step
+returns 6 000 env steps gave 19-36% in four seeds and about one run in three stayed at random's
+level, a margin too thin for a test; with three-step returns seeds 0-7 gave 31-100% (median 92%).
 """
 
 import dataclasses
@@ -54,7 +54,7 @@ def test_small_sac_learns_to_reach_goals(tmp_path):
                               steps=STEPS, seed=seed, run_dir=str(run_dir), eval_every_steps=0)
         cfg.learner = dataclasses.replace(cfg.learner, samples_per_insert=128.0)  # one update per env step
         cfg.algo_overrides["initial_alpha"] = 0.2  # a short budget: start the temperature near where it settles
-        cfg.algo_overrides["n_step"] = 3
+        cfg.algo_overrides["n_step"] = 3  # the small SAC's default, named so the test keeps it if that changes
         result = train_inproc(cfg, progress=False)
         assert result.budget_met and result.env_steps >= STEPS and result.updates >= STEPS - 1000 - 128
 

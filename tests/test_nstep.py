@@ -363,7 +363,7 @@ def test_checkpoint_carries_the_discount_column_and_old_ones_load(tmp_path: Path
     np.testing.assert_array_equal(again.tree.tree, replay.tree.tree)
 
     # a checkpoint written before these settings existed: its config lacks them, its replay has no discounts
-    old_cfg = algo_config("sac", "small", hidden=(8, 8), buffer_size=16, prioritized=False)  # what an old learner ran
+    old_cfg = algo_config("sac", "small", hidden=(8, 8), buffer_size=16, prioritized=False, n_step=1)  # what an old learner ran
     old_replay = make_replay(old_cfg, OBS_DIM, ACT_DIM)
     old_replay.add(n_step_batch(3))
     old = load_checkpoint(save_checkpoint(tmp_path / "old.pt", algorithm=make_algorithm(old_cfg), counters={},
@@ -374,3 +374,16 @@ def test_checkpoint_carries_the_discount_column_and_old_ones_load(tmp_path: Path
     restore(old, make_algorithm(old_cfg), make_replay(old_cfg, OBS_DIM, ACT_DIM))
     with pytest.raises(CheckpointError, match="n_step: checkpoint 1 vs now 3"):  # resuming with n_step on is a new config
         restore(old, make_algorithm(dataclasses.replace(old_cfg, n_step=3)))
+
+
+def test_a_resumed_run_keeps_the_n_step_it_learned_with_after_the_default_changed(tmp_path: Path) -> None:
+    """A small-SAC run checkpointed with one-step targets (the default before 3-step returns) resumes with them."""
+    from zenav.learner.checkpoint import CheckpointError, check_compatible, load_checkpoint, resumed_algo_settings, save_checkpoint
+
+    then = algo_config("sac", "small", hidden=(8, 8), buffer_size=16, n_step=1)
+    saved = load_checkpoint(save_checkpoint(tmp_path / "latest.pt", algorithm=make_algorithm(then), counters={}, config={}))
+    with pytest.raises(CheckpointError, match="n_step: checkpoint 1 vs now 3"):  # today's default would be refused
+        check_compatible(saved, make_algorithm(algo_config("sac", "small", hidden=(8, 8), buffer_size=16)))
+    pinned = resumed_algo_settings(saved)
+    assert pinned["n_step"] == 1 and not {"algo", "profile", "seed", "threads", "device", "bf16"} & set(pinned)
+    check_compatible(saved, make_algorithm(algo_config("sac", "small", **pinned)))  # no error: the same settings
