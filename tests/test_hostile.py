@@ -35,8 +35,8 @@ HIDDEN = (16, 16)
 
 
 def tiny_algorithm(algo: str = "td3") -> Any:
-    return make_algorithm(dataclasses.replace(algo_config(algo, "small"), hidden=HIDDEN, batch_size=32,
-                                              learning_starts=64, bf16=False, device="cpu"))
+    return make_algorithm(dataclasses.replace(algo_config(algo, "small"), hidden=HIDDEN, batch_size=32,  # one-step rows, as the frames here
+                                              learning_starts=64, bf16=False, device="cpu", n_step=1))
 
 
 def as_process(frame: bytes, pid: int | None = None, host: str | None = None, **fields: Any) -> bytes:

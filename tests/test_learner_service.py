@@ -348,7 +348,7 @@ def test_real_small_sac_trains_and_checkpoints(tmp_path: Path):
     from zenav.learner.algorithms import make_algorithm
     from zenav.learner.config import algo_config
 
-    cfg = algo_config("sac", "small", hidden=(32, 32), batch_size=16, learning_starts=32)
+    cfg = algo_config("sac", "small", hidden=(32, 32), batch_size=16, learning_starts=32, n_step=1)  # one-step rows into a plain ReplayBuffer
     algorithm = make_algorithm(cfg, obs_dim=OBS, act_dim=ACT)
     stream, weights = FakeStream(), FakeWeights()
     service = LearnerServiceConfig(max_updates=10, weights_every=5, checkpoint_every_s=0, log_every_s=1e9)
@@ -422,7 +422,7 @@ def test_policy_snapshots_follow_the_run_clock_and_load_like_a_checkpoint(tmp_pa
     from zenav.learner.config import algo_config
 
     now = [100.0]
-    cfg = algo_config("sac", "small", hidden=(32, 32), batch_size=16, learning_starts=16)
+    cfg = algo_config("sac", "small", hidden=(32, 32), batch_size=16, learning_starts=16, n_step=1)  # one-step rows into a plain ReplayBuffer
     algorithm = make_algorithm(cfg, obs_dim=OBS, act_dim=ACT)
     service = LearnerServiceConfig(snapshot_every_s=10, weights_every=1000, checkpoint_every_s=0, log_every_s=1e9,
                                    samples_per_insert=16)
@@ -451,7 +451,7 @@ def test_under_policy_averaging_snapshots_checkpoints_and_the_curve_get_the_aver
     from zenav.learner.config import algo_config
 
     now = [100.0]
-    cfg = algo_config("sac", "small", hidden=(32, 32), batch_size=16, learning_starts=16, policy_average=0.2)
+    cfg = algo_config("sac", "small", hidden=(32, 32), batch_size=16, learning_starts=16, policy_average=0.2, n_step=1)  # one-step rows into a plain ReplayBuffer
     algorithm = make_algorithm(cfg, obs_dim=OBS, act_dim=ACT)
     service = LearnerServiceConfig(snapshot_every_s=10, weights_every=2, checkpoint_every_s=0, log_every_s=1e9,
                                    samples_per_insert=16)
