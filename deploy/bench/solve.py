@@ -15,8 +15,9 @@ on `cluttered` too (`selected`).
 The peer (`--peer sb3`, on by default): Stable-Baselines3's SAC on the single Gymnasium env
 (`zenav/Nav-v0`, train map, dense reward), the same hidden sizes, batch, replay capacity,
 warm-up, learning rate, target entropy and n-step returns as the zenav run (uniform replay: SB3's
-SAC has no prioritized replay), one update per env step (SB3's default), the same wall clock, snapshotted and evaluated the same way (its `predict(...,
-deterministic=True)` drives the same episodes). Its process runs alone on the machine, like
+SAC has no prioritized replay), one update per env step (SB3's default), the same wall clock,
+snapshotted and evaluated the same way (its `predict(..., deterministic=True)` drives the same
+episodes). Its process runs alone on the machine, like
 each zenav run. The times to 80/90/95% count from each process's launch for both. The budgets
 differ by zenav's start-up: `zenav train --minutes M` counts M from its learner's start (~7 s after
 the launch: imports, Zenoh, the actor's spawn), SB3 stops M minutes after its launch. So a zenav

@@ -3,8 +3,8 @@
 Stable-Baselines3's SAC on the single Gymnasium env `zenav/Nav-v0` with the settings the zenav
 run used (hidden sizes, batch, replay capacity, warm-up, learning rate, gamma, tau, target
 entropy, and n-step returns through SB3's `NStepReplayBuffer` when `n_step` > 1), uniform replay
-(SB3's SAC has no prioritized replay), one gradient update per env step (SB3's default `train_freq=1, gradient_steps=1`),
-torch's default thread count, until `seconds` after `launched` (the wall clock of the parent's
+(SB3's SAC has no prioritized replay), one gradient update per env step (SB3's default
+`train_freq=1, gradient_steps=1`), torch's default thread count, until `seconds` after `launched` (the wall clock of the parent's
 launch, so start-up counts as it does for zenav). Every `snapshot_every` seconds it saves the
 model (`snapshots/s<seconds>.zip`, without its replay buffer) and its counters beside it.
 """
