@@ -276,17 +276,13 @@ def cmd_learner(args: argparse.Namespace) -> int:
     if args.resume:
         import dataclasses
 
-        from zenav.common.config import from_dict
         from zenav.deploy.runconfig import RunConfig
 
-        saved = Path(args.resume) / "config.json"
-        if not saved.exists():
-            raise ConfigError(f"{args.resume}: not a run directory (no config.json)")
-        if not (Path(args.resume) / "latest.pt").exists() and not args.fresh:
-            raise ConfigError(f"{args.resume}: no latest.pt to resume from; add --fresh to train this run directory from zero")
-        cfg = from_dict(RunConfig, json.loads(saved.read_text()), str(saved))
+        cfg = RunConfig.read(args.resume)
         latest = Path(args.resume) / "latest.pt"
-        if latest.exists() and not args.fresh:  # learn on with the settings it learned with, whatever today's defaults
+        if not latest.exists() and not args.fresh:
+            raise ConfigError(f"{args.resume}: no latest.pt to resume from; add --fresh to train this run directory from zero")
+        if not args.fresh:  # learn on with the settings it learned with, whatever today's defaults
             from zenav.learner.checkpoint import load_checkpoint, resumed_algo_settings
 
             cfg.algo_overrides = {**resumed_algo_settings(load_checkpoint(latest)), **cfg.algo_overrides}

@@ -122,6 +122,14 @@ class RunConfig:
         path.write_text(json.dumps(self.to_dict(), indent=1))
         return path
 
+    @classmethod
+    def read(cls, run_dir: str | Path) -> RunConfig:
+        """The settings `write` left in run_dir/config.json (ConfigError if it is not a run directory)."""
+        path = Path(run_dir) / "config.json"
+        if not path.is_file():
+            raise ConfigError(f"{run_dir}: not a run directory (no config.json)")
+        return from_dict(cls, json.loads(path.read_text()), str(path))
+
 
 def bf16_is_fast(device: str) -> bool:
     """bf16 autocast by default only where the hardware does bf16 matmuls natively (AMX / AVX512-BF16, or CUDA).

@@ -63,11 +63,10 @@ def test_success_at_updates_reads_every_run_after_the_same_training(tmp_path: Pa
     assert rows[4] == "| **X**, median | zenav | 2 seeds | | | 35.0% | 63.3% (1/2) |"
 
 
-def test_cpu_probe_counts_the_flops_of_its_matrix_products(monkeypatch):
-    clock = iter([0.0, 0.0, 0.5, 1.0])  # the probe's start, then one check after each batch of 20 products
-    monkeypatch.setattr(solve.time, "perf_counter", lambda: next(clock))
+def test_cpu_probe_counts_the_flops_of_its_matrix_products():
+    ticks = iter([0.0, 0.0, 0.5, 1.0])  # the probe's start, then one check after each batch of 20 products
     # 40 products of 128 x 128 matrices (2 * 128^3 flops each) in 1.0 s of the fake clock
-    assert solve.cpu_probe(seconds=1.0) == pytest.approx(40 * 2 * 128**3 / 1e9)
+    assert solve.cpu_probe(seconds=1.0, clock=lambda: next(ticks)) == pytest.approx(40 * 2 * 128**3 / 1e9)
 
 
 def test_bad_arguments_are_refused_with_a_reason(tmp_path: Path):

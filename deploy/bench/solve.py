@@ -41,6 +41,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -138,7 +139,7 @@ def evaluate_run(kind: str, run_dir: Path, launched: float, episodes: int, env_c
             "selected": selected}
 
 
-def cpu_probe(seconds: float = 1.0, n: int = 128) -> float:
+def cpu_probe(seconds: float = 1.0, n: int = 128, clock: Callable[[], float] = time.perf_counter) -> float:
     """GFLOP/s of one BLAS thread multiplying n x n float32 matrices for `seconds`: a gauge of the
     shared VM's speed at that moment, taken before and after each training run (its record's
     `cpu_probe_gflops`), so a slow phase of the machine shows in the data beside the run it slowed."""
@@ -148,8 +149,8 @@ def cpu_probe(seconds: float = 1.0, n: int = 128) -> float:
     a, b = rng.random((n, n), dtype=np.float32), rng.random((n, n), dtype=np.float32)
     with threadpool_limits(limits=1):
         a @ b
-        count, t0 = 0, time.perf_counter()
-        while (elapsed := time.perf_counter() - t0) < seconds:
+        count, t0 = 0, clock()
+        while (elapsed := clock() - t0) < seconds:
             for _ in range(20):
                 a @ b
             count += 20
@@ -186,13 +187,11 @@ def resolved_settings(run_dir: Path) -> dict[str, Any]:
     and the update-to-data ratio, so a record still says what ran after the defaults change."""
     import dataclasses
 
-    from zenav.common.config import from_dict
     from zenav.deploy.runconfig import RunConfig
 
-    saved = run_dir / "config.json"
-    cfg = from_dict(RunConfig, json.loads(saved.read_text()), str(saved))
-    algo = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(cfg.algo_config()).items()}
-    return {"algo": algo, "samples_per_insert": cfg.learner.samples_per_insert, "map": cfg.map, "reward": cfg.reward}
+    cfg = RunConfig.read(run_dir)
+    return {"algo": dataclasses.asdict(cfg.algo_config()), "samples_per_insert": cfg.learner.samples_per_insert,
+            "map": cfg.map, "reward": cfg.reward}
 
 
 def peer_settings(train_args: list[str]) -> dict[str, Any]:
