@@ -26,6 +26,7 @@ resumed run continues bit-for-bit and the global torch RNG is never touched.
 
 from __future__ import annotations
 
+import concurrent.futures
 import copy
 import dataclasses
 import math
@@ -278,6 +279,12 @@ class Algorithm:
         self.generator.set_state(state["rng_state"])
 
 
+@torch.no_grad()
+def _copy_parameters(target: nn.Module, source: nn.Module) -> None:
+    """target's parameters and buffers <- source's, in one foreach kernel (the two are copies of one network)."""
+    torch._foreach_copy_([*target.parameters(), *target.buffers()], [*source.parameters(), *source.buffers()])
+
+
 def _frozen_copy(module: nn.Module) -> nn.Module:
     target = copy.deepcopy(module)
     target.requires_grad_(False)
@@ -294,16 +301,48 @@ class SAC(Algorithm):
         super().__init__(cfg, obs_dim, act_dim)
         self.log_alpha = torch.tensor(math.log(cfg.initial_alpha), device=self.device, requires_grad=True)
         self.alpha_optimizer = make_optimizer([self.log_alpha], cfg.alpha_lr)
+        self._worker: concurrent.futures.ThreadPoolExecutor | None = None
+        if cfg.parallel_update:
+            # the actor's branch draws from a generator of its own, so the two branches' draws do not race
+            self.actor_generator = torch.Generator(device=self.device)
+            self.actor_generator.manual_seed(cfg.seed + 2)
+            self._qf_view = _frozen_copy(self.qf)  # the critics as the step began, for the actor's branch
+            self._actor_view = _frozen_copy(self.actor)  # the actor as the step began, for the critics' target
+            self._worker = concurrent.futures.ThreadPoolExecutor(
+                max_workers=1, thread_name_prefix="sac-actor-branch", initializer=flush_denormals)
 
     def update(self, batch: ReplaySample) -> dict[str, Any]:
-        cfg = self.config
         obs, actions, rewards, next_obs, terminations = self._tensors(batch)
         discounts, weights = self._optional(batch)
         alpha = self.log_alpha.detach().exp()
+        if self._worker is None:
+            # the critics first, then the actor against the just-updated critics (SB3's and CleanRL's order)
+            critic = self._critic_step(self.actor, obs, actions, rewards, next_obs, terminations, discounts, weights,
+                                       alpha)
+            actor = self._actor_step(self.qf, self.generator, obs, alpha)
+        else:
+            # both branches from the parameters the step began with: each reads the other's networks
+            # through a copy taken here, so neither sees the other's optimiser step half done
+            _copy_parameters(self._qf_view, self.qf)
+            _copy_parameters(self._actor_view, self.actor)
+            future = self._worker.submit(self._actor_step, self._qf_view, self.actor_generator, obs, alpha)
+            try:
+                critic = self._critic_step(self._actor_view, obs, actions, rewards, next_obs, terminations,
+                                           discounts, weights, alpha)
+            except BaseException:
+                concurrent.futures.wait([future])  # no branch may still be running once update has returned
+                raise
+            actor = future.result()
+        polyak_update(self.qf_target.parameters(), self.qf.parameters(), self.config.tau)
+        return {**critic, **actor}
 
-        # critics: soft Bellman residual (eq. 15) against the min of the twin targets
+    def _critic_step(self, actor: nn.Module, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor,
+                     next_obs: torch.Tensor, terminations: torch.Tensor, discounts: torch.Tensor | None,
+                     weights: torch.Tensor | None, alpha: torch.Tensor) -> dict[str, Any]:
+        """The critics' step: soft Bellman residual (eq. 15) against the min of the twin targets, the next
+        actions drawn from `actor` with the algorithm's generator."""
         with torch.no_grad(), self._autocast():
-            next_state_actions, next_state_log_pi = self.actor.sample(next_obs, self.generator)
+            next_state_actions, next_state_log_pi = actor.sample(next_obs, self.generator)
             qf_next_target = self.qf_target(next_obs, next_state_actions).float()  # (2, B): qf1_target, qf2_target
             min_qf_next_target = qf_next_target.min(dim=0).values - alpha * next_state_log_pi
             next_q_value = self._target(rewards, terminations, discounts, min_qf_next_target)
@@ -313,29 +352,29 @@ class SAC(Algorithm):
         critic_loss = _check_finite("SAC critic loss", qf_loss.item())
         self._step(self.qf_optimizer, qf_loss, list(self.qf.parameters()))
         self.num_updates += 1
+        metrics: dict[str, Any] = {"critic_loss": critic_loss, "q_mean": qf_a_values.mean().item()}
+        if td_errors is not None:
+            metrics["td_errors"] = td_errors
+        return metrics
 
-        # actor: maximise min Q - alpha * log pi (eq. 16), against the just-updated critics
+    def _actor_step(self, qf: nn.Module, generator: torch.Generator, obs: torch.Tensor,
+                    alpha: torch.Tensor) -> dict[str, Any]:
+        """The actor's step, maximising min Q - alpha * log pi (eq. 16) under the critics `qf`, then the
+        temperature's: alpha falls while the entropy -log pi is above the target, rises below it."""
         with self._autocast():
-            pi, log_pi = self.actor.sample(obs, self.generator)
-            qf_pi = self.qf(obs, pi).float()
+            pi, log_pi = self.actor.sample(obs, generator)
+            qf_pi = qf(obs, pi).float()
         min_qf_pi = qf_pi.min(dim=0).values
         actor_loss = (alpha * log_pi - min_qf_pi).mean()
         actor_loss_value = _check_finite("SAC actor loss", actor_loss.item())
         self._step(self.actor_optimizer, actor_loss, list(self.actor.parameters()))
         self._actor_stepped()
 
-        # temperature: alpha falls while the entropy -log pi is above the target, rises below it
-        alpha_loss = (-self.log_alpha.exp() * (log_pi.detach() + cfg.target_entropy)).mean()
+        alpha_loss = (-self.log_alpha.exp() * (log_pi.detach() + self.config.target_entropy)).mean()
         alpha_loss_value = _check_finite("SAC alpha loss", alpha_loss.item())
         self._step(self.alpha_optimizer, alpha_loss, [self.log_alpha])
-
-        polyak_update(self.qf_target.parameters(), self.qf.parameters(), cfg.tau)
-        metrics: dict[str, Any] = {"critic_loss": critic_loss, "actor_loss": actor_loss_value,
-                                   "q_mean": qf_a_values.mean().item(), "alpha": self.log_alpha.exp().item(),
-                                   "alpha_loss": alpha_loss_value, "entropy": -log_pi.mean().item()}
-        if td_errors is not None:
-            metrics["td_errors"] = td_errors
-        return metrics
+        return {"actor_loss": actor_loss_value, "alpha": self.log_alpha.exp().item(), "alpha_loss": alpha_loss_value,
+                "entropy": -log_pi.mean().item()}
 
     def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {**super()._optimizers(), "alpha_optimizer": self.alpha_optimizer}
@@ -346,6 +385,8 @@ class SAC(Algorithm):
     def state_dict(self) -> dict[str, Any]:
         state = super().state_dict()
         state["log_alpha"] = self.log_alpha.detach().clone()
+        if self._worker is not None:
+            state["actor_rng_state"] = self.actor_generator.get_state()
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -354,6 +395,8 @@ class SAC(Algorithm):
         super().load_state_dict(state)
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
+        if self._worker is not None and "actor_rng_state" in state:  # absent: saved by a sequential run
+            self.actor_generator.set_state(state["actor_rng_state"])
 
 
 class TD3(Algorithm):

@@ -132,6 +132,13 @@ class AlgoConfig:
 
     Not in the paper (off there). Ball et al. 2023 (RLPD) and Nauman et al. 2024 (BRO) use it to keep
     critics stable at high learning rates and update ratios."""
+    parallel_update: bool = False
+    """SAC only: the actor's and temperature's step runs in a second thread beside the critics' step.
+
+    Both branches start from the parameters the update began with (each reads the other's networks
+    through a copy taken then), a simultaneous step of the three losses instead of the sequential one
+    (critics, then the actor against the updated critics; SB3's and CleanRL's order). Off by default:
+    it pays only where a second core is idle, and the sequential step is what the paper's SAC does."""
     bf16: bool = False
     """Run matmuls under bf16 autocast (fp32 master weights, fp32 losses); ~2-4x faster on AMX CPUs (AMX / AVX512-BF16 CPUs and CUDA do bf16 natively)."""
     device: str = "cpu"
@@ -166,6 +173,8 @@ class AlgoConfig:
         for name in ("policy_noise", "noise_clip", "exploration_noise", "learning_starts", "threads"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.parallel_update and self.algo != "sac":
+            raise ConfigError(f"parallel_update is for SAC (its actor and critic steps); {self.algo} has none")
         if not 1 <= self.n_step <= MAX_N_STEP:
             raise ConfigError(f"n_step must be 1 (one-step targets) to {MAX_N_STEP}, got {self.n_step}")
         if self.n_step > 1 and self.gamma == 0:  # every row's discount gamma^m would be 0, which the learner refuses

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import time
 
 import numpy as np
 import pytest
@@ -348,3 +349,111 @@ def test_the_average_is_checkpointed_and_an_older_checkpoint_starts_it_at_the_ac
         small("sac", policy_average=1.0)
     with pytest.raises(Exception, match="policy_average"):
         small("sac", policy_average=-0.1)
+
+
+# -- SAC's parallel update (the actor's branch in a second thread) ------------------------------
+
+
+def _frozen(optimizer: torch.optim.Optimizer) -> None:
+    """A learning rate of 0: Adam's step leaves its parameters exactly as they were."""
+    for group in optimizer.param_groups:
+        group["lr"] = 0.0
+
+
+@pytest.mark.parametrize("parallel", [False, True])
+def test_a_parallel_update_steps_each_branch_from_the_parameters_the_update_began_with(parallel):
+    """Parallel: the actor's step against the critics as they were (a learner whose critics cannot move gives
+    the same actor) and the critics' target from the actor as it was (likewise). Sequential, as SB3 and
+    CleanRL: the actor steps against the just-updated critics, so freezing the critics changes it (the
+    critics' step comes first there, so it reads the actor as it was in both)."""
+    def run(freeze: str | None) -> SAC:
+        sac = make_algorithm(small("sac", seed=5, parallel_update=parallel))
+        sac.update(make_batch(0))  # moments and a first move, so the second step's branches differ
+        if freeze == "critics":
+            _frozen(sac.qf_optimizer)
+        elif freeze == "actor":
+            _frozen(sac.actor_optimizer)
+            _frozen(sac.alpha_optimizer)
+        sac.update(make_batch(1))
+        return sac
+
+    both, critics_frozen, actor_frozen = run(None), run("critics"), run("actor")
+    assert not same(params(both.qf), params(critics_frozen.qf))  # the freezing took hold
+    assert not same(params(both.actor), params(actor_frozen.actor))
+    assert same(params(both.actor), params(critics_frozen.actor)) == parallel
+    assert same(params(both.qf), params(actor_frozen.qf))
+
+
+def test_a_parallel_update_is_reproducible_bit_for_bit():
+    """The branches race for the cores, never for state: same seed and batches, same weights after 30 updates."""
+    def train(seed: int) -> list[torch.Tensor]:
+        sac = make_algorithm(small("sac", seed=seed, parallel_update=True))
+        for step in range(30):
+            sac.update(make_batch(step % 4))
+        return params(sac.actor) + params(sac.qf) + params(sac.qf_target) + [sac.log_alpha.detach().clone()]
+
+    assert same(train(3), train(3))
+    assert not same(train(3), train(4))
+
+
+def test_a_parallel_update_learns_a_fixed_batch_and_moves_its_targets_by_tau():
+    sac = make_algorithm(small("sac", parallel_update=True))
+    batch = make_batch()
+    losses = [sac.update(batch)["critic_loss"] for _ in range(60)]
+    assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:5])
+    before, online_before = params(sac.qf_target), params(sac.qf)
+    metrics = sac.update(batch)
+    assert set(metrics) == {"critic_loss", "actor_loss", "q_mean", "alpha", "alpha_loss", "entropy"}
+    online = params(sac.qf)
+    for target, old, new in zip(params(sac.qf_target), before, online, strict=True):
+        torch.testing.assert_close(target, old + sac.config.tau * (new - old))
+    assert not same(online, online_before)
+
+
+def test_a_parallel_checkpoint_resumes_bit_for_bit_and_a_sequential_one_loads():
+    original = make_algorithm(small("sac", parallel_update=True))
+    for step in range(3):
+        original.update(make_batch(step))
+    buffer = io.BytesIO()
+    torch.save(original.state_dict(), buffer)
+    buffer.seek(0)
+    restored = make_algorithm(small("sac", seed=9, parallel_update=True))
+    restored.load_state_dict(torch.load(buffer, weights_only=False))
+    batch = make_batch(6)
+    assert original.update(batch) == restored.update(batch)  # both generators restored
+    assert same(params(original.actor) + params(original.qf), params(restored.actor) + params(restored.qf))
+    sequential = make_algorithm(small("sac"))
+    sequential.update(make_batch(0))
+    switched = make_algorithm(small("sac", parallel_update=True))
+    switched.load_state_dict(sequential.state_dict())  # no actor branch generator there: it keeps its own seed
+    assert same(params(switched.actor), params(sequential.actor)) and switched.num_updates == 1
+    switched.update(batch)
+
+
+def test_a_critic_branch_that_fails_waits_for_the_actor_branch(monkeypatch):
+    """No branch may still be running once update has raised: the actor's step has finished by then."""
+    sac = make_algorithm(small("sac", parallel_update=True))
+    sac.update(make_batch(0))
+    actor_before = params(sac.actor)
+    started = []
+
+    def slow_actor_step(*args):
+        started.append(True)
+        time.sleep(0.2)
+        return SAC._actor_step(sac, *args)
+
+    def failing_critic_step(*args):
+        while not started:
+            time.sleep(0.001)
+        raise DivergenceError("SAC critic loss is nan: injected")
+
+    monkeypatch.setattr(sac, "_actor_step", slow_actor_step)
+    monkeypatch.setattr(sac, "_critic_step", failing_critic_step)
+    with pytest.raises(DivergenceError, match="injected"):
+        sac.update(make_batch(1))
+    assert not same(params(sac.actor), actor_before)  # the actor's branch had finished its step
+
+
+def test_parallel_update_is_for_sac_only():
+    with pytest.raises(ValueError, match="parallel_update is for SAC"):
+        algo_config("td3", "small", parallel_update=True)

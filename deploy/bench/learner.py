@@ -228,6 +228,32 @@ def _bench_levers(profile: str, seconds: float) -> list[dict[str, Any]]:
     return records
 
 
+def _bench_parallel(profile: str, seconds: float) -> list[dict[str, Any]]:
+    """SAC's update with the actor's branch in a second thread (`parallel_update`) against the sequential
+    update, one torch thread each, on batches with n-step discounts and importance weights as `zenav
+    train`'s small SAC samples them; the ratio is the lever's."""
+    runners: list[Runner] = []
+    for parallel in (False, True):
+        cfg = algo_config("sac", profile, bf16=False, parallel_update=parallel)
+        algorithm = make_algorithm(cfg)
+        rng = np.random.default_rng(0)
+        batches = [_random_batch(rng, cfg.batch_size)._replace(  # type: ignore[arg-type]
+                       discounts=np.full(cfg.batch_size, cfg.gamma ** 3, np.float32),
+                       weights=rng.uniform(0.5, 1.0, cfg.batch_size).astype(np.float32))
+                   for _ in range(BATCHES)]
+        counter = [0]
+
+        def step(algorithm: Any = algorithm, batches: list[ReplaySample] = batches, counter: list[int] = counter) -> int:
+            algorithm.update(batches[counter[0] % BATCHES])
+            counter[0] += 1
+            return 1
+
+        runners.append(({"impl": "lever", "lever": f"sac_update_{'parallel' if parallel else 'sequential'}",
+                         "profile": profile, "bf16": False}, step))
+    rates = _interleaved_rates([step for _, step in runners], seconds)
+    return [{**record, "per_s": statistics.median(windows)} for (record, _), windows in zip(runners, rates)]
+
+
 def _denormal_share(algorithm: Any) -> float:
     """Share of the optimizers' float32 state entries that are denormal (nonzero, below float32's normal range)."""
     tiny = torch.finfo(torch.float32).tiny
@@ -319,6 +345,8 @@ def run(json_out: bool, seconds: float = 2.0, threads: Sequence[int] = (1, 2), p
                 del runners
                 if levers:
                     records += [{**r, "bench": "learner", "threads": n_threads} for r in _bench_levers(profile, seconds / 2)]
+                    if n_threads == 1 and "sac" in algos:  # each branch runs on one thread
+                        records += [{**r, "bench": "learner", "threads": 1} for r in _bench_parallel(profile, seconds)]
         torch.set_num_threads(1)
         if checkpoint is not None and trained is not None:
             records += [{**r, "bench": "learner", "threads": 1} for r in _bench_checkpoint(checkpoint, trained, seconds)]
