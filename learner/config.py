@@ -138,7 +138,9 @@ class AlgoConfig:
     Both branches start from the parameters the update began with (each reads the other's networks
     through a copy taken then), a simultaneous step of the three losses instead of the sequential one
     (critics, then the actor against the updated critics; SB3's and CleanRL's order). Off by default:
-    it pays only where a second core is idle, and the sequential step is what the paper's SAC does."""
+    it needs a second idle core, and it paid only at the paper's size, where the matrix products
+    dominate (1.6x one thread's updates/s, 1.2x two threads'); at the small profile Python's side of
+    each operator holds the GIL for most of an update (docs/SCALING.md)."""
     bf16: bool = False
     """Run matmuls under bf16 autocast (fp32 master weights, fp32 losses); ~2-4x faster on AMX CPUs (AMX / AVX512-BF16 CPUs and CUDA do bf16 natively)."""
     device: str = "cpu"
