@@ -87,6 +87,26 @@ def test_peer_gets_the_zenav_runs_network_batch_and_rates():
         solve.peer_settings(["--critic-lr", "3e-4"])
 
 
+def test_the_summary_covers_every_seed_measured_in_the_folder_with_the_same_settings(tmp_path: Path):
+    """A screen interleaves configs by calling run once per seed: each call's summary.json must hold all of them."""
+    out = tmp_path / "solve"
+    label = out / "cfg"
+    label.mkdir(parents=True)
+
+    def record(seed: int, minutes: float, success: float) -> dict:
+        return {"label": "cfg", "kind": "zenav", "seed": seed, "minutes": minutes, "snapshot_every_s": 30.0,
+                "train_args": [], "reach": {"80": None, "90": None, "95": None},
+                "final": {name: {"success": success} for name in solve.FINAL_MAPS},
+                "curve": [{"t": 30.0, "env_steps": 100, "updates": 50, "success": success}]}
+
+    for seed, minutes, success in ((0, 10.0, 0.5), (1, 10.0, 0.7), (2, 5.0, 0.9)):
+        (label / f"zenav-seed{seed}.json").write_text(json.dumps(record(seed, minutes, success)))
+    summary = solve.run([1], 10.0, 30.0, [], "cfg", out, peer="none")  # seed 1 was measured: nothing trains
+    assert summary["zenav"]["seeds"] == [0, 1]  # seed 0 from an earlier call; seed 2 ran 5 minutes, not 10
+    assert summary["zenav"]["final_validation"] == {"median": 0.6, "min": 0.5, "max": 0.7}
+    assert json.loads((label / "summary.json").read_text())["zenav"]["seeds"] == [0, 1]
+
+
 @pytest.mark.slow
 def test_a_tiny_real_run_gives_a_curve_finals_a_summary_and_a_figure(tmp_path: Path):
     out = tmp_path / "solve"

@@ -25,7 +25,8 @@ run's final policy has about 1% more training time behind it (7 s of 600).
 
 Results are resumable: each (label, kind, seed) is written to `<out>/<label>/<kind>-seed<k>.json`
 as it finishes and skipped when the file is there; `<out>/<label>/summary.json` holds the
-medians and ranges and `<out>/solve.png` the curves of every label in `<out>`, against minutes
+medians and ranges over every seed measured there with the same settings (so a screen that
+interleaves its configs, one call per seed, ends with a summary of all of them), and `<out>/solve.png` the curves of every label in `<out>`, against minutes
 and against updates. `--table` prints, from the files alone, a row per run and the validation
 success at the same numbers of updates (`updates_table`), which the machine's speed does not move.
 """
@@ -221,6 +222,12 @@ def train_sb3(seed: int, minutes: float, snapshot_every: float, settings: dict[s
     return launched
 
 
+def measured(label_dir: Path, kind: str, settings: dict[str, Any]) -> list[dict[str, Any]]:
+    """The records of `kind` in one label's folder that were measured with `settings`, in seed order."""
+    records = [json.loads(path.read_text()) for path in label_dir.glob(f"{kind}-seed*.json")]
+    return sorted((r for r in records if all(r.get(k) == v for k, v in settings.items())), key=lambda r: r["seed"])
+
+
 def summarise(records: list[dict[str, Any]]) -> dict[str, Any]:
     """Medians and ranges over seeds of the times (and steps, updates) to each threshold and of the finals."""
     out: dict[str, Any] = {"seeds": [r["seed"] for r in records]}
@@ -310,14 +317,16 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
     settings = peer_settings(train_args) if "sb3" in kinds else None
     scratch = Path(keep_runs) if keep_runs else Path(tempfile.mkdtemp(prefix="zenav-solve-"))
     results: dict[str, list[dict[str, Any]]] = {kind: [] for kind in kinds}
+    def asked(kind: str) -> dict[str, Any]:
+        return {"minutes": minutes, "snapshot_every_s": snapshot_every,
+                "train_args": train_args if kind == "zenav" else settings}
+
     for seed in seeds:
         for kind in kinds:
             path = label_dir / f"{kind}-seed{seed}.json"
             if path.is_file():
                 done = json.loads(path.read_text())
-                asked = {"minutes": minutes, "snapshot_every_s": snapshot_every,
-                         "train_args": train_args if kind == "zenav" else settings}
-                differs = [f"{k} {done.get(k)!r} there, {v!r} now" for k, v in asked.items() if done.get(k) != v]
+                differs = [f"{k} {done.get(k)!r} there, {v!r} now" for k, v in asked(kind).items() if done.get(k) != v]
                 if differs:
                     raise SolveError(f"{path} was measured with other settings ({'; '.join(differs)}): "
                                      f"use another --label or --out, or delete it to measure again")
@@ -351,6 +360,10 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
             reach = record["reach"]["95"]
             print(f"{label} {kind} seed {seed}: 95% at {reach['t'] if reach else 'never'} s; final "
                   + ", ".join(f"{m} {100 * record['final'][m]['success']:.1f}%" for m in FINAL_MAPS), file=sys.stderr)
+    # the summary covers every seed measured in this folder with these settings, not only this call's
+    # (a screen that interleaves configs calls this once per seed)
+    for kind in kinds:
+        results[kind] = measured(label_dir, kind, asked(kind))
     summary = {"label": label, "minutes": minutes, "train_args": train_args,
                **{kind: summarise(recs) for kind, recs in results.items()}}
     if "sb3" in summary:
