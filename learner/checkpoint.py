@@ -181,7 +181,6 @@ def resumed_algo_settings(checkpoint: dict[str, Any]) -> dict[str, Any]:
 
 BEFORE_SETTINGS_EXISTED: dict[str, Any] = {
     "n_step": 1, "prioritized": False, "per_alpha": 0.6, "per_beta": 0.4, "per_beta_updates": 100_000, "per_eps": 1e-6,
-    "parallel_update": False,
 }
 """What a learner did before these AlgoConfig settings existed: a checkpoint without them ran that way (a
 field's declared default may be None, filled per profile, so it cannot stand in for the old behaviour)."""

@@ -98,11 +98,17 @@ Runner = tuple[dict[str, Any], Callable[[], int]]
 """A record to fill in and the step to time (returns the number of updates it did)."""
 
 
-def _ours(algo: str, profile: str, bf16: bool) -> Runner:
-    cfg = algo_config(algo, profile, bf16=bf16)
+def _ours(algo: str, profile: str, bf16: bool, weighted: bool = False, **overrides: Any) -> Runner:
+    """zenav's update at `profile` (with AlgoConfig `overrides`); `weighted`: batches carry 3-step discounts
+    and importance weights, as `zenav train`'s small SAC samples them."""
+    cfg = algo_config(algo, profile, bf16=bf16, **overrides)
     algorithm = make_algorithm(cfg)
     rng = np.random.default_rng(0)
     batches = [_random_batch(rng, cfg.batch_size) for _ in range(BATCHES)]  # type: ignore[arg-type]
+    if weighted:
+        batches = [batch._replace(discounts=np.full(cfg.batch_size, cfg.gamma ** 3, np.float32),  # type: ignore[arg-type]
+                                  weights=rng.uniform(0.5, 1.0, cfg.batch_size).astype(np.float32))
+                   for batch in batches]
     counter = [0]
 
     def step() -> int:
@@ -232,24 +238,9 @@ def _bench_parallel(profile: str, seconds: float) -> list[dict[str, Any]]:
     """SAC's update with the actor's branch in a second thread (`parallel_update`) against the sequential
     update, one torch thread each, on batches with n-step discounts and importance weights as `zenav
     train`'s small SAC samples them; the ratio is the lever's."""
-    runners: list[Runner] = []
-    for parallel in (False, True):
-        cfg = algo_config("sac", profile, bf16=False, parallel_update=parallel)
-        algorithm = make_algorithm(cfg)
-        rng = np.random.default_rng(0)
-        batches = [_random_batch(rng, cfg.batch_size)._replace(  # type: ignore[arg-type]
-                       discounts=np.full(cfg.batch_size, cfg.gamma ** 3, np.float32),
-                       weights=rng.uniform(0.5, 1.0, cfg.batch_size).astype(np.float32))
-                   for _ in range(BATCHES)]
-        counter = [0]
-
-        def step(algorithm: Any = algorithm, batches: list[ReplaySample] = batches, counter: list[int] = counter) -> int:
-            algorithm.update(batches[counter[0] % BATCHES])
-            counter[0] += 1
-            return 1
-
-        runners.append(({"impl": "lever", "lever": f"sac_update_{'parallel' if parallel else 'sequential'}",
-                         "profile": profile, "bf16": False}, step))
+    runners = [({"impl": "lever", "lever": f"sac_update_{'parallel' if parallel else 'sequential'}",
+                 "profile": profile, "bf16": False},
+                _ours("sac", profile, False, weighted=True, parallel_update=parallel)[1]) for parallel in (False, True)]
     rates = _interleaved_rates([step for _, step in runners], seconds)
     return [{**record, "per_s": statistics.median(windows)} for (record, _), windows in zip(runners, rates)]
 

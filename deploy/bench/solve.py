@@ -26,8 +26,8 @@ run's final policy has about 1% more training time behind it (7 s of 600).
 Results are resumable: each (label, kind, seed) is written to `<out>/<label>/<kind>-seed<k>.json`
 as it finishes and skipped when the file is there; `<out>/<label>/summary.json` holds the
 medians and ranges over every seed measured there with the same settings (so a screen that
-interleaves its configs, one call per seed, ends with a summary of all of them), and `<out>/solve.png` the curves of every label in `<out>`, against minutes
-and against updates. `--table` prints, from the files alone, a row per run and the validation
+interleaves its configs, one call per seed, ends with a summary of all of them), and
+`<out>/solve.png` the curves of every label in `<out>`, against minutes and against updates. `--table` prints, from the files alone, a row per run and the validation
 success at the same numbers of updates (`updates_table`), which the machine's speed does not move.
 """
 
@@ -41,8 +41,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -316,7 +316,7 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
     kinds = ["zenav"] + (["sb3"] if peer == "sb3" else [])
     settings = peer_settings(train_args) if "sb3" in kinds else None
     scratch = Path(keep_runs) if keep_runs else Path(tempfile.mkdtemp(prefix="zenav-solve-"))
-    results: dict[str, list[dict[str, Any]]] = {kind: [] for kind in kinds}
+
     def asked(kind: str) -> dict[str, Any]:
         return {"minutes": minutes, "snapshot_every_s": snapshot_every,
                 "train_args": train_args if kind == "zenav" else settings}
@@ -331,7 +331,6 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
                     raise SolveError(f"{path} was measured with other settings ({'; '.join(differs)}): "
                                      f"use another --label or --out, or delete it to measure again")
                 print(f"{label} {kind} seed {seed}: done before ({path}), skipped", file=sys.stderr)
-                results[kind].append(done)
                 continue
             run_dir = scratch / f"{label}-{kind}-seed{seed}-{int(time.time())}"
             print(f"{label} {kind} seed {seed}: training {minutes} min in {run_dir} ...", file=sys.stderr, flush=True)
@@ -356,14 +355,12 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
                       **({"resolved": resolved_settings(run_dir)} if kind == "zenav" else {}),
                       **evaluated, "machine": machine_info()}
             path.write_text(json.dumps(_jsonable(record), indent=1))
-            results[kind].append(record)
             reach = record["reach"]["95"]
             print(f"{label} {kind} seed {seed}: 95% at {reach['t'] if reach else 'never'} s; final "
                   + ", ".join(f"{m} {100 * record['final'][m]['success']:.1f}%" for m in FINAL_MAPS), file=sys.stderr)
     # the summary covers every seed measured in this folder with these settings, not only this call's
     # (a screen that interleaves configs calls this once per seed)
-    for kind in kinds:
-        results[kind] = measured(label_dir, kind, asked(kind))
+    results = {kind: measured(label_dir, kind, asked(kind)) for kind in kinds}
     summary = {"label": label, "minutes": minutes, "train_args": train_args,
                **{kind: summarise(recs) for kind, recs in results.items()}}
     if "sb3" in summary:
