@@ -41,6 +41,7 @@ from torch import nn
 from zenav.common.networks import DeterministicActor, FusedCritic, GaussianActor, build_actor, build_critic
 from zenav.common.types import ACT_DIM, OBS_DIM, ReplaySample, WeightsMessage
 from zenav.learner.config import AlgoConfig
+from zenav.learner.split import PolicyStep
 
 
 _CORE_FIELDS = ("obs", "actions", "rewards", "next_obs", "terminations")
@@ -192,6 +193,9 @@ class Algorithm:
         loss.backward(inputs=params)
         optimizer.step()
 
+    def close(self) -> None:
+        """Release what the algorithm started (SAC's policy process or thread); a no-op for the others."""
+
     def _actor_stepped(self) -> None:
         """After every actor optimiser step: move the averaged actor towards it (policy_average)."""
         if self.actor_average is not None:
@@ -302,10 +306,14 @@ class SAC(Algorithm):
         self.log_alpha = torch.tensor(math.log(cfg.initial_alpha), device=self.device, requires_grad=True)
         self.alpha_optimizer = make_optimizer([self.log_alpha], cfg.alpha_lr)
         self._worker: concurrent.futures.ThreadPoolExecutor | None = None
-        if cfg.parallel_update:
+        self._policy: PolicyStep | None = None
+        if cfg.parallel_update or cfg.split_update:
             # the actor's branch draws from a generator of its own, so the two branches' draws do not race
             self.actor_generator = torch.Generator(device=self.device)
             self.actor_generator.manual_seed(cfg.seed + 2)
+        if cfg.split_update:  # started now, so its start-up (importing torch) overlaps the learner's warm-up
+            self._policy = PolicyStep(cfg, obs_dim, act_dim, self.actor, self.qf)
+        if cfg.parallel_update:
             self._qf_view = _frozen_copy(self.qf)  # the critics as the step began, for the actor's branch
             self._actor_view = _frozen_copy(self.actor)  # the actor as the step began, for the critics' target
             self._worker = concurrent.futures.ThreadPoolExecutor(
@@ -315,6 +323,8 @@ class SAC(Algorithm):
         obs, actions, rewards, next_obs, terminations = self._tensors(batch)
         discounts, weights = self._optional(batch)
         alpha = self.log_alpha.detach().exp()
+        if self._policy is not None:
+            return self._split_update(obs, actions, rewards, next_obs, terminations, discounts, weights)
         if self._worker is None:
             # the critics first, then the actor against the just-updated critics (SB3's and CleanRL's order)
             critic = self._critic_step(self.actor, obs, actions, rewards, next_obs, terminations, discounts, weights,
@@ -335,6 +345,48 @@ class SAC(Algorithm):
             actor = future.result()
         polyak_update(self.qf_target.parameters(), self.qf.parameters(), self.config.tau)
         return {**critic, **actor}
+
+    def _split_update(self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, next_obs: torch.Tensor,
+                      terminations: torch.Tensor, discounts: torch.Tensor | None,
+                      weights: torch.Tensor | None) -> dict[str, Any]:
+        """The critics' step here, the actor's and temperature's in the policy process (learner/split.py)."""
+        policy = self._policy
+        assert policy is not None
+        if not policy.loaded:
+            policy.load(self._policy_state(), self.actor, self.qf)
+        policy.pull(self.actor, self.log_alpha)
+        self._actor_stepped()  # the delivered average follows the actor once per update, as in the sequential step
+        policy.submit(obs)
+        critic = self._critic_step(self.actor, obs, actions, rewards, next_obs, terminations, discounts, weights,
+                                   self.log_alpha.detach().exp())
+        policy.push(self.qf)
+        polyak_update(self.qf_target.parameters(), self.qf.parameters(), self.config.tau)
+        return {**critic, **policy.metrics()}
+
+    def _policy_state(self) -> dict[str, Any]:
+        """What the policy process needs from this learner's state."""
+        return {"actor": self.actor.state_dict(), "qf": self.qf.state_dict(),
+                "actor_optimizer": self.actor_optimizer.state_dict(), "log_alpha": self.log_alpha.detach().clone(),
+                "alpha_optimizer": self.alpha_optimizer.state_dict(), "rng_state": self.actor_generator.get_state()}
+
+    def _take_policy_state(self) -> None:
+        """The policy process's actor, optimiser, temperature and generator states, into this learner's."""
+        assert self._policy is not None
+        if not self._policy.loaded:  # it holds nothing newer than this learner's own state
+            return
+        state = self._policy.state()
+        self.actor.load_state_dict(state["actor"])
+        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
+        self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.actor_generator.set_state(state["rng_state"])
+
+    def close(self) -> None:
+        if self._policy is not None:
+            self._policy.close()
+        if self._worker is not None:
+            self._worker.shutdown(wait=True)
 
     def _critic_step(self, actor: nn.Module, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor,
                      next_obs: torch.Tensor, terminations: torch.Tensor, discounts: torch.Tensor | None,
@@ -383,9 +435,11 @@ class SAC(Algorithm):
         return {**super()._learning_rates(), "alpha_optimizer": self.config.alpha_lr}
 
     def state_dict(self) -> dict[str, Any]:
+        if self._policy is not None:
+            self._take_policy_state()
         state = super().state_dict()
         state["log_alpha"] = self.log_alpha.detach().clone()
-        if self._worker is not None:
+        if self._worker is not None or self._policy is not None:
             state["actor_rng_state"] = self.actor_generator.get_state()
         return state
 
@@ -395,8 +449,10 @@ class SAC(Algorithm):
         super().load_state_dict(state)
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
-        if self._worker is not None and "actor_rng_state" in state:  # absent: saved by a sequential run
-            self.actor_generator.set_state(state["actor_rng_state"])
+        if (self._worker is not None or self._policy is not None) and "actor_rng_state" in state:
+            self.actor_generator.set_state(state["actor_rng_state"])  # absent: saved by a sequential run
+        if self._policy is not None:
+            self._policy.loaded = False  # the policy process gets this state before the next update
 
 
 class TD3(Algorithm):

@@ -141,6 +141,14 @@ class AlgoConfig:
     it needs a second idle core, and it paid only at the paper's size, where the matrix products
     dominate (1.6x one thread's updates/s, 1.2x two threads'); at the small profile Python's side of
     each operator holds the GIL for most of an update (docs/SCALING.md)."""
+    split_update: bool = False
+    """SAC only, CPU only: the actor's and temperature's step runs in a process of its own beside the critics' step.
+
+    A second process escapes the GIL that holds `parallel_update` back at the small profile. The
+    actor steps against the critics as they were before the update's critics' step (or up to four
+    steps older when the policy process falls behind; then the learner waits), and the critics'
+    target uses the last actor and temperature that process published; every batch gets one step of
+    each (`learner/split.py`). Not bit-reproducible: the lag depends on timing."""
     bf16: bool = False
     """Run matmuls under bf16 autocast (fp32 master weights, fp32 losses); ~2-4x faster on AMX CPUs (AMX / AVX512-BF16 CPUs and CUDA do bf16 natively)."""
     device: str = "cpu"
@@ -175,8 +183,15 @@ class AlgoConfig:
         for name in ("policy_noise", "noise_clip", "exploration_noise", "learning_starts", "threads"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.parallel_update and self.algo != "sac":
-            raise ConfigError(f"parallel_update is for SAC (its actor and critic steps); {self.algo} has none")
+        for name in ("parallel_update", "split_update"):
+            if getattr(self, name) and self.algo != "sac":
+                raise ConfigError(f"{name} is for SAC (its actor and critic steps); {self.algo} has none")
+        if self.split_update and self.parallel_update:
+            raise ConfigError("split_update and parallel_update are two ways to run SAC's policy step beside its "
+                              "critics' step (a process or a thread); choose one")
+        if self.split_update and self.device != "cpu":
+            raise ConfigError(f"split_update shares CPU memory between two processes; it runs on device 'cpu', not "
+                              f"{self.device!r}")
         if not 1 <= self.n_step <= MAX_N_STEP:
             raise ConfigError(f"n_step must be 1 (one-step targets) to {MAX_N_STEP}, got {self.n_step}")
         if self.n_step > 1 and self.gamma == 0:  # every row's discount gamma^m would be 0, which the learner refuses

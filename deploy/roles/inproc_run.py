@@ -65,6 +65,7 @@ def train_inproc(cfg: RunConfig, progress: bool | None = None) -> RunResult:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
         actor.close()
+        parts.algorithm.close()  # SAC's policy process under split_update
         parts.logger.close()
         for part in (sink, weight_src, stream, weight_pub, credit_pub):
             part.close()

@@ -174,6 +174,7 @@ def learner_main(pcfg: LearnerProcessConfig, stop: Any = None) -> int:
                 actor["unprocessed_at_stop"] = unprocessed.get(actor["id"], 0)
             final["unprocessed_at_stop"] = sum(unprocessed.values())
             write_final_status(out, final)
+            parts.algorithm.close()  # SAC's policy process under split_update
             for part in (weights, credits, members):
                 part.close()
             token.undeclare()
