@@ -131,6 +131,24 @@ class RunConfig:
         return from_dict(cls, json.loads(path.read_text()), str(path))
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS has one, else the CPU count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        return os.cpu_count() or 1
+
+
+def split_by_default(algo_overrides: dict[str, Any]) -> bool:
+    """Whether `zenav train`'s small SAC takes the split update (SAC's policy step in a process of its own):
+    where the config leaves it open, on the CPU, beside no parallel update, with two or more cores. It
+    made ~1.6x the updates per second and reached 80% on validation sooner (docs/results/solve/
+    screen-split-10min/); on one core the two processes would only take turns."""
+    if "split_update" in algo_overrides or algo_overrides.get("parallel_update"):
+        return False
+    return algo_overrides.get("device", "cpu") == "cpu" and usable_cores() >= 2
+
+
 def bf16_is_fast(device: str) -> bool:
     """bf16 autocast by default only where the hardware does bf16 matmuls natively (AMX / AVX512-BF16, or CUDA).
 
@@ -254,9 +272,12 @@ def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | Non
         cfg.learner = from_dict(LearnerServiceConfig, {**dataclasses.asdict(cfg.learner), **learner_changes}, "flags")
     if table1:  # every algorithm as Table 1 has it, whatever the profile (`zenav experiment` compares them)
         cfg.algo_overrides = {**TABLE1_ALGO.get(cfg.algo, {}), **cfg.algo_overrides}
-    elif cfg.learner.samples_per_insert is None and cfg.profile == "small" and cfg.algo == "sac":
-        batch = cfg.algo_config().batch_size
-        cfg.learner = dataclasses.replace(cfg.learner, samples_per_insert=FAST_SAC_UPDATES_PER_ENV_STEP * batch)
+    elif cfg.profile == "small" and cfg.algo == "sac":
+        if cfg.learner.samples_per_insert is None:
+            batch = cfg.algo_config().batch_size
+            cfg.learner = dataclasses.replace(cfg.learner, samples_per_insert=FAST_SAC_UPDATES_PER_ENV_STEP * batch)
+        if split_by_default(cfg.algo_overrides):
+            cfg.algo_overrides = {**cfg.algo_overrides, "split_update": True}
     validate_run_config(cfg)
     # one source of truth: the resolved values everywhere they are held, so config.json records what runs
     max_steps, max_seconds = cfg.budget()

@@ -213,8 +213,8 @@ class SumTree:
         if nodes.size > self.leaves // 8:  # a large share of the leaves: one pass over every level is cheaper
             self.rebuild()
             return
-        for _ in range(self.depth):
-            nodes = np.unique(nodes >> 1)
+        for _ in range(self.depth):  # a parent listed twice gets the same sum twice: no need to deduplicate
+            nodes >>= 1
             self.tree[nodes] = self.tree[2 * nodes] + self.tree[2 * nodes + 1]
 
     def rebuild(self) -> None:

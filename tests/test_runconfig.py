@@ -1,5 +1,6 @@
 """One source of truth for a run's settings: TOML tables, flags, precedence and load-time checks."""
 
+import dataclasses
 import json
 
 import pytest
@@ -65,7 +66,10 @@ def test_bad_settings_are_refused_at_load_time_naming_the_field(tmp_path, text, 
         load_run_config(_toml(tmp_path, text))
 
 
-def test_algo_and_learner_flags_land_in_their_tables():
+def test_algo_and_learner_flags_land_in_their_tables(monkeypatch):
+    from zenav.deploy import runconfig
+
+    monkeypatch.setattr(runconfig, "usable_cores", lambda: 1)  # no split update added (tests/test_split.py)
     cfg = load_run_config(None, threads=2, algo_flags={"bf16": False, "batch_size": 64},
                           learner_flags={"weights_every": 7})
     assert cfg.algo_overrides == {"threads": 2, "bf16": False, "batch_size": 64}
@@ -114,6 +118,8 @@ def test_every_shipped_config_loads_and_the_worlds_config_is_the_experiments(tmp
                                  profile="small", algo="sac", reward="dense", steps=160_000, table1=True,  # as `zenav experiment` loads it
                                  map="procedural:scattered+scattered+rooms+rooms+aisles+narrow")
     assert worlds.map == experiment.map and worlds.budget() == experiment.budget()
-    assert worlds.algo_config() == experiment.algo_config()
+    # the same learning settings; `zenav train` adds the split update where there are two cores, which
+    # zenav experiment leaves off (a runtime-only setting: learner/checkpoint.py RUNTIME_ONLY)
+    assert dataclasses.replace(worlds.algo_config(), split_update=False) == experiment.algo_config()
     assert worlds.learner == experiment.learner and worlds.env == experiment.env
     assert worlds.algo_config().critic_layer_norm and worlds.algo_config().buffer_size == 300_000

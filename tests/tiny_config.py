@@ -2,7 +2,8 @@
 
 
 def tiny_toml(max_steps: int, eval_episodes: int | None = None) -> str:
-    """A [run]/[env]/[algo]/[learner] TOML that trains in seconds on two shared cores."""
+    """A [run]/[env]/[algo]/[learner] TOML that trains in seconds on two shared cores (with SAC's sequential
+    update, which is bit-reproducible and starts no second process; tests/test_split.py covers the split one)."""
     episodes = f"eval_episodes = {eval_episodes}\n" if eval_episodes is not None else ""
     return f"""
 [run]
@@ -16,6 +17,7 @@ batch_size = 32
 learning_starts = 64
 bf16 = false
 threads = 1
+split_update = false
 [learner]
 checkpoint_every_s = 0
 samples_per_insert_tolerance = 16

@@ -116,6 +116,7 @@ def _ours(algo: str, profile: str, bf16: bool, weighted: bool = False, **overrid
         counter[0] += 1
         return 1
 
+    step.algorithm = algorithm  # type: ignore[attr-defined]  (for the caller to close)
     return {"impl": "zenav", "algo": algo, "profile": profile, "bf16": bf16, "batch_size": cfg.batch_size,
             "hidden": list(cfg.hidden)}, step  # type: ignore[arg-type]
 
@@ -235,13 +236,17 @@ def _bench_levers(profile: str, seconds: float) -> list[dict[str, Any]]:
 
 
 def _bench_parallel(profile: str, seconds: float) -> list[dict[str, Any]]:
-    """SAC's update with the actor's branch in a second thread (`parallel_update`) against the sequential
-    update, one torch thread each, on batches with n-step discounts and importance weights as `zenav
-    train`'s small SAC samples them; the ratio is the lever's."""
-    runners = [({"impl": "lever", "lever": f"sac_update_{'parallel' if parallel else 'sequential'}",
-                 "profile": profile, "bf16": False},
-                _ours("sac", profile, False, weighted=True, parallel_update=parallel)[1]) for parallel in (False, True)]
-    rates = _interleaved_rates([step for _, step in runners], seconds)
+    """SAC's update with the actor's branch in a second thread (`parallel_update`) and in a process of its
+    own (`split_update`) against the sequential update, one torch thread each, on batches with n-step
+    discounts and importance weights as `zenav train`'s small SAC samples them; the ratios are the levers'."""
+    modes = {"sequential": {}, "parallel": {"parallel_update": True}, "split": {"split_update": True}}
+    runners = [({"impl": "lever", "lever": f"sac_update_{mode}", "profile": profile, "bf16": False},
+                _ours("sac", profile, False, weighted=True, **overrides)) for mode, overrides in modes.items()]
+    try:
+        rates = _interleaved_rates([step for _, (_, step) in runners], seconds)
+    finally:
+        for _, (_, step) in runners:
+            step.algorithm.close()  # type: ignore[attr-defined]
     return [{**record, "per_s": statistics.median(windows)} for (record, _), windows in zip(runners, rates)]
 
 

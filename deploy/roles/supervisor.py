@@ -161,7 +161,8 @@ class Supervisor:
         if not cfg.algo_overrides.get("threads"):
             # the cores the local actors do not use: torch's spinning OpenMP threads slow down 2-3x
             # when oversubscribed (measured: SAC paper profile 25 vs ~50 updates/s beside one actor)
-            threads = max(1, (os.cpu_count() or 1) - cfg.resolved_actors())
+            policy_process = 1 if cfg.algo_overrides.get("split_update") else 0  # SAC's split update: its own core
+            threads = max(1, (os.cpu_count() or 1) - cfg.resolved_actors() - policy_process)
             cfg = dataclasses.replace(cfg, algo_overrides={**cfg.algo_overrides, "threads": threads})
         _, max_seconds = cfg.budget()
         if max_seconds is not None:  # a restarted learner gets what is left of the run's time, not all of it again
