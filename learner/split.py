@@ -31,6 +31,7 @@ import dataclasses
 import io
 import os
 import queue
+import signal
 from typing import Any
 
 import torch
@@ -86,6 +87,10 @@ def _policy_main(cfg: Any, obs_dim: int, act_dim: int, shared: _Shared, conn: An
     """The policy process: SAC's actor and temperature steps on the batches the learner hands over."""
     from zenav.learner.algorithms import SAC, DivergenceError, flush_denormals
 
+    # Ctrl-C reaches the whole process group: the learner stops gracefully and writes its final
+    # checkpoint, which needs this process's state, so only the learner stops it (close, or its exit)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     torch.set_num_threads(1)
     flush_denormals()
     sac = SAC(dataclasses.replace(cfg, split_update=False), obs_dim, act_dim)
@@ -150,6 +155,8 @@ def _policy_main(cfg: Any, obs_dim: int, act_dim: int, shared: _Shared, conn: An
                     return
                 continue
             step(apply=loaded)
+    except EOFError:  # the learner closed its end of the pipe (it exited): nothing to report to
+        return
     except BaseException as err:  # noqa: BLE001 (reported to the learner, which raises it there)
         try:
             conn.send(("error", f"{type(err).__name__}: {err}"))
@@ -299,8 +306,8 @@ class PolicyStep:
             except (OSError, ValueError):
                 pass
             self.process.join(timeout=10)
-            if self.process.is_alive():
-                self.process.terminate()
+            if self.process.is_alive():  # it ignores SIGTERM (see _policy_main)
+                self.process.kill()
                 self.process.join(timeout=5)
         self._conn.close()
 

@@ -19,18 +19,10 @@ from zenav.learner.algorithms import DivergenceError, make_algorithm
 from zenav.learner.config import ConfigError, algo_config
 from zenav.learner.split import PolicyProcessError
 
-from test_algorithms import BATCH, make_batch, params, same, small
+from test_algorithms import BATCH, make_batch, one_thread, params, same, small  # noqa: F401 (one_thread: autouse)
 from tiny_config import tiny_toml
 
 pytestmark = pytest.mark.timeout(120)
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture
@@ -133,6 +125,21 @@ def test_a_diverging_policy_step_is_a_divergence_of_the_learner_and_leaves_the_a
     sac.update(make_batch(1))  # the learner goes on, as after any skipped update
     state = sac.state_dict()
     assert _actor_steps(state) == 2 and state["num_updates"] == 2
+
+
+def test_ctrl_c_leaves_the_policy_process_to_the_learner(split_sac):
+    """Ctrl-C reaches the whole process group; the learner stops on it and its final checkpoint needs the
+    policy process, which therefore ignores SIGINT and SIGTERM and stops only when the learner closes it."""
+    sac = split_sac()
+    sac.update(make_batch(0))
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        os.kill(sac._policy.process.pid, sig)
+    sac._policy.process.join(timeout=1.0)
+    assert sac._policy.process.is_alive()
+    sac.update(make_batch(1))
+    assert _actor_steps(sac.state_dict()) == 2
+    sac.close()
+    assert not sac._policy.process.is_alive()
 
 
 def test_a_killed_policy_process_is_an_error_not_a_hang(split_sac):
