@@ -62,7 +62,10 @@ def test_a_bad_config_file_is_one_line_not_a_traceback(tmp_path):
     assert done.stderr.strip().count("\n") == 0 and "[run] env = 5" in done.stderr
 
 
-def test_every_algo_and_learner_key_is_a_flag():
+def test_every_algo_and_learner_key_is_a_flag(monkeypatch):
+    from zenav.deploy import runconfig
+
+    monkeypatch.setattr(runconfig, "usable_cores", lambda: 1)  # no split update added (tests/test_split.py)
     args = build_parser().parse_args(["train", "--no-bf16", "--threads", "3", "--batch-size", "64", "--hidden", "64,32",
                                       "--weights-every", "9", "--save-replay", "--max-updates", "500"])
     cfg = _run_config(args)

@@ -65,7 +65,7 @@ def test_every_batch_gets_one_policy_step_in_another_process(split_sac):
     assert int(state["qf_optimizer"]["state"][0]["step"]) == 40
     # the learner's own actor is the policy process's after its 40th step
     assert same(params(sac.actor), [state["actor"][name] for name, _ in sac.actor.named_parameters()])
-    assert not same(params(sac.actor), actor0) and float(sac.log_alpha) != alpha0
+    assert not same(params(sac.actor), actor0) and float(sac.log_alpha.detach()) != alpha0
     assert torch.equal(state["log_alpha"], sac.log_alpha.detach())
 
 
