@@ -271,13 +271,13 @@ class PolicyStep:
             torch._foreach_copy_(self._critic_views, list(critics.parameters()))
 
     def metrics(self) -> dict[str, float]:
-        """The actor's and temperature's metrics of the last policy step published, and "policy_lag": the
+        """The actor's and temperature's metrics of the last policy step published, and "policy_step_lag": the
         batches handed over that the policy process has not finished (0 or 1 while it keeps up; at most
         `slots` waiting and the one in hand)."""
         with self.shared.actor_lock:
             values = self.shared.metrics.tolist()
             consumed = int(self.shared.counters[_CONSUMED])
-        return {**dict(zip(METRIC_NAMES, values)), "policy_lag": float(self.submitted - consumed)}
+        return {**dict(zip(METRIC_NAMES, values)), "policy_step_lag": float(self.submitted - consumed)}
 
     # -- states ----------------------------------------------------------------------------------
 

@@ -57,8 +57,8 @@ def test_every_batch_gets_one_policy_step_in_another_process(split_sac):
     for step in range(40):
         metrics = sac.update(_weighted(step % 5))
     assert set(metrics) == {"critic_loss", "actor_loss", "q_mean", "alpha", "alpha_loss", "entropy", "td_errors",
-                            "policy_lag"}
-    assert 0 <= metrics["policy_lag"] <= 5  # four slots and the batch in hand
+                            "policy_step_lag"}
+    assert 0 <= metrics["policy_step_lag"] <= 5  # four slots and the batch in hand
     state = sac.state_dict()  # waits for the policy process to finish every batch handed over
     assert sac.num_updates == state["num_updates"] == 40
     assert _actor_steps(state) == 40 and int(state["alpha_optimizer"]["state"][0]["step"]) == 40
