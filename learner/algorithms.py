@@ -41,7 +41,7 @@ from torch import nn
 from zenav.common.networks import DeterministicActor, FusedCritic, GaussianActor, build_actor, build_critic
 from zenav.common.types import ACT_DIM, OBS_DIM, ReplaySample, WeightsMessage
 from zenav.learner.config import AlgoConfig
-from zenav.learner.split import PolicyStep
+from zenav.learner.split import PolicyStep, load_policy_state, policy_state
 
 
 _CORE_FIELDS = ("obs", "actions", "rewards", "next_obs", "terminations")
@@ -322,9 +322,9 @@ class SAC(Algorithm):
     def update(self, batch: ReplaySample) -> dict[str, Any]:
         obs, actions, rewards, next_obs, terminations = self._tensors(batch)
         discounts, weights = self._optional(batch)
-        alpha = self.log_alpha.detach().exp()
         if self._policy is not None:
             return self._split_update(obs, actions, rewards, next_obs, terminations, discounts, weights)
+        alpha = self.log_alpha.detach().exp()
         if self._worker is None:
             # the critics first, then the actor against the just-updated critics (SB3's and CleanRL's order)
             critic = self._critic_step(self.actor, obs, actions, rewards, next_obs, terminations, discounts, weights,
@@ -364,23 +364,14 @@ class SAC(Algorithm):
         return {**critic, **policy.metrics()}
 
     def _policy_state(self) -> dict[str, Any]:
-        """What the policy process needs from this learner's state."""
-        return {"actor": self.actor.state_dict(), "qf": self.qf.state_dict(),
-                "actor_optimizer": self.actor_optimizer.state_dict(), "log_alpha": self.log_alpha.detach().clone(),
-                "alpha_optimizer": self.alpha_optimizer.state_dict(), "rng_state": self.actor_generator.get_state()}
+        """What the policy process needs from this learner's state: the policy step's, and the critics."""
+        return {**policy_state(self, self.actor_generator), "qf": self.qf.state_dict()}
 
     def _take_policy_state(self) -> None:
         """The policy process's actor, optimiser, temperature and generator states, into this learner's."""
         assert self._policy is not None
-        if not self._policy.loaded:  # it holds nothing newer than this learner's own state
-            return
-        state = self._policy.state()
-        self.actor.load_state_dict(state["actor"])
-        self.actor_optimizer.load_state_dict(state["actor_optimizer"])
-        self.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
-        with torch.no_grad():
-            self.log_alpha.copy_(state["log_alpha"])
-        self.actor_generator.set_state(state["rng_state"])
+        if self._policy.loaded:  # else it holds nothing newer than this learner's own state
+            load_policy_state(self, self.actor_generator, self._policy.state())
 
     def close(self) -> None:
         if self._policy is not None:

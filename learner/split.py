@@ -21,8 +21,7 @@ checkpoint holds an actor that has taken exactly as many steps as the critics, a
 learner of either kind.
 
 Parameters cross between the processes as flat float32 tensors in shared memory, copied under a
-lock (tens of microseconds at the small profile); the slots and their order are kept by two
-semaphores. CPU only.
+lock; the slots and their order are kept by two semaphores. CPU only.
 """
 
 from __future__ import annotations
@@ -93,7 +92,8 @@ def _policy_main(cfg: Any, obs_dim: int, act_dim: int, shared: _Shared, conn: An
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     torch.set_num_threads(1)
     flush_denormals()
-    sac = SAC(dataclasses.replace(cfg, split_update=False), obs_dim, act_dim)
+    # the learner keeps the delivered average itself (policy_average): none here
+    sac = SAC(dataclasses.replace(cfg, split_update=False, policy_average=0.0), obs_dim, act_dim)
     critic_params, actor_params = list(sac.qf.parameters()), list(sac.actor.parameters())
     critic_views, actor_views = _flat_views(critic_params, shared.critics), _flat_views(actor_params, shared.actor)
     slots = shared.ring.shape[0]
@@ -142,13 +142,14 @@ def _policy_main(cfg: Any, obs_dim: int, act_dim: int, shared: _Shared, conn: An
                     return
                 if kind == "load":  # batches handed over before the load belong to the state it replaces
                     drain(apply=False)
-                    _load(sac, payload)
+                    load_policy_state(sac, sac.generator, payload)
+                    sac.qf.load_state_dict(payload["qf"])
                     loaded = True
                     publish()
                     conn.send(("ok", _to_bytes(None)))
                 elif kind == "state":  # every batch handed over gets its step first: the state matches the critics'
                     drain(apply=loaded)
-                    conn.send(("state", _to_bytes(_state(sac))))
+                    conn.send(("state", _to_bytes(policy_state(sac, sac.generator))))
                 continue
             if not shared.items.acquire(timeout=0.05):
                 if os.getppid() != parent_pid:  # the learner is gone
@@ -176,23 +177,23 @@ def _from_bytes(data: bytes) -> Any:
     return torch.load(io.BytesIO(data), weights_only=True)
 
 
-def _state(sac: Any) -> dict[str, Any]:
+def policy_state(sac: Any, generator: torch.Generator) -> dict[str, Any]:
+    """What the policy step owns: the actor, log-alpha, their optimisers and the generator of its draws
+    (the policy process's own; the learner's `actor_generator`). The learner's optimisers carry its
+    config's learning rates, so a state it sends sets them too."""
     return {"actor": sac.actor.state_dict(), "actor_optimizer": sac.actor_optimizer.state_dict(),
             "log_alpha": sac.log_alpha.detach().clone(), "alpha_optimizer": sac.alpha_optimizer.state_dict(),
-            "rng_state": sac.generator.get_state()}
+            "rng_state": generator.get_state()}
 
 
-def _load(sac: Any, state: dict[str, Any]) -> None:
+def load_policy_state(sac: Any, generator: torch.Generator, state: dict[str, Any]) -> None:
+    """`policy_state`'s output into `sac` and `generator`."""
     sac.actor.load_state_dict(state["actor"])
-    sac.qf.load_state_dict(state["qf"])
     sac.actor_optimizer.load_state_dict(state["actor_optimizer"])
     sac.alpha_optimizer.load_state_dict(state["alpha_optimizer"])
-    for optimizer, lr in ((sac.actor_optimizer, sac.config.actor_lr), (sac.alpha_optimizer, sac.config.alpha_lr)):
-        for group in optimizer.param_groups:
-            group["lr"] = lr
     with torch.no_grad():
         sac.log_alpha.copy_(state["log_alpha"])
-    sac.generator.set_state(state["rng_state"])
+    generator.set_state(state["rng_state"])
 
 
 class PolicyStep:

@@ -7,6 +7,7 @@ few as they can and close every one they start.
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import signal
 
@@ -180,7 +181,7 @@ def test_a_run_with_a_split_update_trains_checkpoints_and_stops_its_policy_proce
     assert checkpoint["algo_config"]["split_update"] is True
     state = checkpoint["algorithm"]
     assert state["num_updates"] == final["updates"] == _actor_steps(state)
-    assert not [child for child in __import__("multiprocessing").active_children() if child.name == "zenav-policy-step"]
+    assert not [child for child in multiprocessing.active_children() if child.name == "zenav-policy-step"]
 
 
 def test_zenav_train_splits_the_small_sac_update_where_there_are_two_cores(monkeypatch):
