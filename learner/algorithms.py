@@ -193,6 +193,24 @@ class Algorithm:
         loss.backward(inputs=params)
         optimizer.step()
 
+    def _anneal_rates(self) -> float:
+        """Every optimiser's learning rate for this update under `lr_anneal_updates` (its scale, 1.0 when off)."""
+        scale = self.config.lr_scale(self.num_updates)
+        if self.config.lr_anneal_updates:
+            self.scale_rates(scale)
+        return scale
+
+    def _scale_metric(self, scale: float) -> dict[str, float]:
+        """The update's "lr_scale" metric, where the rates anneal."""
+        return {"lr_scale": scale} if self.config.lr_anneal_updates else {}
+
+    def scale_rates(self, scale: float) -> None:
+        """Set every optimiser's learning rate to its config's value times `scale`."""
+        rates = self._learning_rates()
+        for name, optimizer in self._optimizers().items():
+            for group in optimizer.param_groups:
+                group["lr"] = rates[name] * scale
+
     def close(self) -> None:
         """Release what the algorithm started (SAC's policy process or thread); a no-op for the others."""
 
@@ -252,7 +270,8 @@ class Algorithm:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore `state_dict()` output; ValueError if it is another algorithm's or has other shapes.
 
-        Learning rates come from this algorithm's config (so a resumed run may change them).
+        Learning rates come from this algorithm's config (so a resumed run may change them), annealed
+        to the saved update count under `lr_anneal_updates`.
         """
         saved_algo = state.get("algo")
         if saved_algo != self.name:
@@ -277,9 +296,8 @@ class Algorithm:
             module.load_state_dict(state[name] if name in state else state["actor"])
         for name, optimizer in self._optimizers().items():
             optimizer.load_state_dict(state[name])
-            for group in optimizer.param_groups:
-                group["lr"] = self._learning_rates()[name]
         self.num_updates = int(state["num_updates"])
+        self.scale_rates(self.config.lr_scale(self.num_updates))  # this config's rates, at the saved update count
         self.generator.set_state(state["rng_state"])
 
 
@@ -322,8 +340,9 @@ class SAC(Algorithm):
     def update(self, batch: ReplaySample) -> dict[str, Any]:
         obs, actions, rewards, next_obs, terminations = self._tensors(batch)
         discounts, weights = self._optional(batch)
+        scale = self._anneal_rates()
         if self._policy is not None:
-            return self._split_update(obs, actions, rewards, next_obs, terminations, discounts, weights)
+            return self._split_update(obs, actions, rewards, next_obs, terminations, discounts, weights, scale)
         alpha = self.log_alpha.detach().exp()
         if self._worker is None:
             # the critics first, then the actor against the just-updated critics (SB3's and CleanRL's order)
@@ -344,24 +363,25 @@ class SAC(Algorithm):
                 raise
             actor = future.result()
         polyak_update(self.qf_target.parameters(), self.qf.parameters(), self.config.tau)
-        return {**critic, **actor}
+        return {**critic, **actor, **self._scale_metric(scale)}
 
     def _split_update(self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, next_obs: torch.Tensor,
                       terminations: torch.Tensor, discounts: torch.Tensor | None,
-                      weights: torch.Tensor | None) -> dict[str, Any]:
-        """The critics' step here, the actor's and temperature's in the policy process (learner/split.py)."""
+                      weights: torch.Tensor | None, scale: float) -> dict[str, Any]:
+        """The critics' step here, the actor's and temperature's in the policy process (learner/split.py),
+        which sets its rates to the same `scale` for this batch."""
         policy = self._policy
         assert policy is not None
         if not policy.loaded:
             policy.load(self._policy_state(), self.actor, self.qf)
         policy.pull(self.actor, self.log_alpha)
         self._actor_stepped()  # the delivered average follows the actor once per update, as in the sequential step
-        policy.submit(obs)
+        policy.submit(obs, scale)
         critic = self._critic_step(self.actor, obs, actions, rewards, next_obs, terminations, discounts, weights,
                                    self.log_alpha.detach().exp())
         policy.push(self.qf)
         polyak_update(self.qf_target.parameters(), self.qf.parameters(), self.config.tau)
-        return {**critic, **policy.metrics()}
+        return {**critic, **policy.metrics(), **self._scale_metric(scale)}
 
     def _policy_state(self) -> dict[str, Any]:
         """What the policy process needs from this learner's state: the policy step's, and the critics."""
@@ -460,6 +480,7 @@ class TD3(Algorithm):
         cfg = self.config
         obs, actions, rewards, next_obs, terminations = self._tensors(batch)
         discounts, weights = self._optional(batch)
+        scale = self._anneal_rates()
 
         # critics: clipped double-Q target (eq. 12-13) with smoothed target actions
         with torch.no_grad(), self._autocast():
@@ -475,7 +496,8 @@ class TD3(Algorithm):
         critic_loss = _check_finite(f"{self.name.upper()} critic loss", qf_loss.item())
         self._step(self.qf_optimizer, qf_loss, list(self.qf.parameters()))
         self.num_updates += 1
-        metrics: dict[str, Any] = {"critic_loss": critic_loss, "q_mean": qf_a_values.mean().item()}
+        metrics: dict[str, Any] = {"critic_loss": critic_loss, "q_mean": qf_a_values.mean().item(),
+                                   **self._scale_metric(scale)}
         if td_errors is not None:
             metrics["td_errors"] = td_errors
 

@@ -127,6 +127,17 @@ class AlgoConfig:
     `zenav export`), while the actors keep exploring with the online one. Weight averaging of
     iterates (Polyak and Juditsky 1992; Nikishin et al. 2018 for deep RL) damps the policy churn
     between evaluations; 1 / rate is about the number of updates averaged over."""
+    lr_anneal_updates: int = 0
+    """Updates over which every learning rate (actor, critics, temperature) falls linearly to
+    `lr_anneal_to` times its value, then stays there.
+
+    0 (the paper's, and the default) keeps the rates constant. The schedule follows the update count,
+    as `per_beta_updates` does, so a resumed run continues it where it stood. A falling rate trades
+    the late run's learning speed for smaller steps, aimed at a policy that churns between
+    evaluations once it is near its plateau (Stable-Baselines3 takes a learning-rate schedule for
+    the same purpose; its SAC peer in `zenav bench solve` gets the same one)."""
+    lr_anneal_to: float = 0.1
+    """The fraction of each learning rate that `lr_anneal_updates` ends at (0 < fraction <= 1)."""
     critic_layer_norm: bool = False
     """Layer norm (per-critic gain and shift) after each hidden layer of the critics, before the ReLU.
 
@@ -178,6 +189,9 @@ class AlgoConfig:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
         if not 0.0 <= self.policy_average < 1.0:
             raise ConfigError(f"policy_average must be in [0, 1) (0: off), got {self.policy_average}")
+        if self.lr_anneal_updates < 0 or not 0.0 < self.lr_anneal_to <= 1.0:
+            raise ConfigError(f"need lr_anneal_updates >= 0 (0: constant rates) and 0 < lr_anneal_to <= 1, got "
+                              f"lr_anneal_updates={self.lr_anneal_updates}, lr_anneal_to={self.lr_anneal_to}")
         if not (0.0 < self.tau <= 1.0 and 0.0 <= self.gamma <= 1.0):
             raise ConfigError(f"need 0 < tau <= 1 and 0 <= gamma <= 1, got tau={self.tau}, gamma={self.gamma}")
         for name in ("policy_noise", "noise_clip", "exploration_noise", "learning_starts", "threads"):
@@ -202,6 +216,12 @@ class AlgoConfig:
         if not (self.per_beta_updates >= 1 and self.per_eps > 0):
             raise ConfigError(f"need per_beta_updates >= 1 and per_eps > 0, got per_beta_updates={self.per_beta_updates}, "
                               f"per_eps={self.per_eps}")
+
+    def lr_scale(self, updates: int) -> float:
+        """The factor on every learning rate for the update after `updates` earlier ones (1.0 without annealing)."""
+        if not self.lr_anneal_updates:
+            return 1.0
+        return 1.0 - (1.0 - self.lr_anneal_to) * min(1.0, updates / self.lr_anneal_updates)
 
     @property
     def n_critics(self) -> int:

@@ -70,6 +70,7 @@ class _Shared:
 
     ring: torch.Tensor  # (slots, batch_size, obs_dim) float32: the observations of the batches handed over
     ring_rows: torch.Tensor  # (slots,) int64: rows used in each slot
+    ring_scale: torch.Tensor  # (slots,) float64: each batch's learning-rate scale (AlgoConfig.lr_anneal_updates)
     critics: torch.Tensor  # the critics' parameters, flat
     actor: torch.Tensor  # the actor's parameters, flat
     log_alpha: torch.Tensor  # (1,)
@@ -97,15 +98,18 @@ def _policy_main(cfg: Any, obs_dim: int, act_dim: int, shared: _Shared, conn: An
     critic_params, actor_params = list(sac.qf.parameters()), list(sac.actor.parameters())
     critic_views, actor_views = _flat_views(critic_params, shared.critics), _flat_views(actor_params, shared.actor)
     slots = shared.ring.shape[0]
-    loaded = False
+    loaded, anneal = False, bool(cfg.lr_anneal_updates)
 
     def step(apply: bool) -> None:
         """Take the next slot: one policy step on it (`apply`), or drop it (a state was loaded over it)."""
         consumed = int(shared.counters[_CONSUMED])
         slot = consumed % slots
         obs = shared.ring[slot, : int(shared.ring_rows[slot])].clone()
+        scale = float(shared.ring_scale[slot])
         shared.free.release()
         if apply:
+            if anneal:  # the rates the learner's critics' step uses for the same batch
+                sac.scale_rates(scale)
             with shared.critics_lock, torch.no_grad():
                 torch._foreach_copy_(critic_params, critic_views)
             try:
@@ -214,6 +218,7 @@ class PolicyStep:
         self.shared = _Shared(
             ring=torch.zeros(slots, self.batch_size, obs_dim).share_memory_(),
             ring_rows=torch.zeros(slots, dtype=torch.int64).share_memory_(),
+            ring_scale=torch.ones(slots, dtype=torch.float64).share_memory_(),
             critics=torch.zeros(_numel(critics)).share_memory_(), actor=torch.zeros(_numel(actor)).share_memory_(),
             log_alpha=torch.zeros(1).share_memory_(),
             metrics=torch.zeros(len(METRIC_NAMES), dtype=torch.float64).share_memory_(),
@@ -253,8 +258,9 @@ class PolicyStep:
                 log_alpha.copy_(self.shared.log_alpha[0])
                 self._published = published
 
-    def submit(self, obs: torch.Tensor) -> None:
-        """Hand the batch's observations (B, obs_dim) over; waits while every slot is taken."""
+    def submit(self, obs: torch.Tensor, lr_scale: float = 1.0) -> None:
+        """Hand the batch's observations (B, obs_dim) over, with the learning-rate scale of its update
+        (`AlgoConfig.lr_scale`); waits while every slot is taken."""
         rows = obs.shape[0]
         if rows > self.batch_size:
             raise ValueError(f"a split update takes batches of at most batch_size = {self.batch_size} rows, got {rows}")
@@ -263,6 +269,7 @@ class PolicyStep:
         slot = self.submitted % self.slots
         self.shared.ring[slot, :rows].copy_(obs)
         self.shared.ring_rows[slot] = rows
+        self.shared.ring_scale[slot] = lr_scale
         self.submitted += 1
         self.shared.items.release()
 

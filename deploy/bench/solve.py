@@ -14,7 +14,7 @@ on `cluttered` too (`selected`).
 
 The peer (`--peer sb3`, on by default): Stable-Baselines3's SAC on the single Gymnasium env
 (`zenav/Nav-v0`, train map, dense reward), the same hidden sizes, batch, replay capacity,
-warm-up, learning rate, target entropy and n-step returns as the zenav run (uniform replay: SB3's
+warm-up, learning rate (and its anneal, `lr_anneal_updates`), target entropy and n-step returns as the zenav run (uniform replay: SB3's
 SAC has no prioritized replay), one update per env step (SB3's default), the same wall clock,
 snapshotted and evaluated the same way (its `predict(..., deterministic=True)` drives the same
 episodes). Its process runs alone on the machine, like
@@ -207,9 +207,12 @@ def peer_settings(train_args: list[str]) -> dict[str, Any]:
     if len({algo.actor_lr, algo.critic_lr, algo.alpha_lr}) > 1:
         raise SolveError(f"SB3's SAC takes one learning rate for actor, critics and temperature; these train args give "
                          f"{algo.actor_lr}, {algo.critic_lr} and {algo.alpha_lr} (use --peer none, or one rate)")
-    return {"hidden": list(algo.hidden), "batch_size": algo.batch_size, "buffer_size": algo.buffer_size,
-            "learning_starts": algo.learning_starts, "lr": algo.actor_lr, "gamma": algo.gamma, "tau": algo.tau,
-            "target_entropy": algo.target_entropy, "n_step": algo.n_step, "map": cfg.map, "reward": cfg.reward}
+    settings = {"hidden": list(algo.hidden), "batch_size": algo.batch_size, "buffer_size": algo.buffer_size,
+                "learning_starts": algo.learning_starts, "lr": algo.actor_lr, "gamma": algo.gamma, "tau": algo.tau,
+                "target_entropy": algo.target_entropy, "n_step": algo.n_step, "map": cfg.map, "reward": cfg.reward}
+    if algo.lr_anneal_updates:  # only then, so the records of constant-rate peers still match their settings
+        settings.update(lr_anneal_updates=algo.lr_anneal_updates, lr_anneal_to=algo.lr_anneal_to)
+    return settings
 
 
 def train_sb3(seed: int, minutes: float, snapshot_every: float, settings: dict[str, Any], run_dir: Path) -> float:

@@ -1,8 +1,8 @@
 """The SB3 peer of `zenav bench solve`, run as its own process: `python -m zenav.deploy.bench.solve_sb3 '<json>'`.
 
 Stable-Baselines3's SAC on the single Gymnasium env `zenav/Nav-v0` with the settings the zenav
-run used (hidden sizes, batch, replay capacity, warm-up, learning rate, gamma, tau, target
-entropy, and n-step returns through SB3's `NStepReplayBuffer` when `n_step` > 1), uniform replay
+run used (hidden sizes, batch, replay capacity, warm-up, learning rate and its anneal, gamma, tau,
+target entropy, and n-step returns through SB3's `NStepReplayBuffer` when `n_step` > 1), uniform replay
 (SB3's SAC has no prioritized replay), one gradient update per env step (SB3's default
 `train_freq=1, gradient_steps=1`), torch's default thread count, until `seconds` after `launched` (the wall clock of the parent's
 launch, so start-up counts as it does for zenav). Every `snapshot_every` seconds it saves the
@@ -11,11 +11,24 @@ model (`snapshots/s<seconds>.zip`, without its replay buffer) and its counters b
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 import time
 from pathlib import Path
 from typing import Any
+
+TOTAL_TIMESTEPS = 10**9
+"""What `learn` is given; the wall clock ends the run long before (SB3's progress counts against it)."""
+
+
+def annealed_rate(lr: float, learning_starts: int, anneal_updates: int, anneal_to: float,
+                  progress_remaining: float) -> float:
+    """The zenav run's linear anneal by updates made (`AlgoConfig.lr_scale`) as an SB3 schedule: SB3 passes
+    1 - env steps / TOTAL_TIMESTEPS, and with one update per env step after the warm-up the updates
+    made are the env steps beyond `learning_starts`."""
+    updates = max(0.0, (1.0 - progress_remaining) * TOTAL_TIMESTEPS - learning_starts)
+    return lr * (1.0 - (1.0 - anneal_to) * min(1.0, updates / anneal_updates))
 
 
 def main(spec: dict[str, Any]) -> int:
@@ -36,7 +49,11 @@ def main(spec: dict[str, Any]) -> int:
         from stable_baselines3.common.buffers import NStepReplayBuffer
 
         replay = {"replay_buffer_class": NStepReplayBuffer, "replay_buffer_kwargs": {"n_steps": n_step, "gamma": spec["gamma"]}}
-    model = SAC("MlpPolicy", env, learning_rate=spec["lr"], buffer_size=int(spec["buffer_size"]), **replay,
+    learning_rate: Any = spec["lr"]
+    if spec.get("lr_anneal_updates"):  # a module-level partial, so SB3's save pickles it by reference
+        learning_rate = functools.partial(annealed_rate, spec["lr"], int(spec["learning_starts"]),
+                                          int(spec["lr_anneal_updates"]), float(spec["lr_anneal_to"]))
+    model = SAC("MlpPolicy", env, learning_rate=learning_rate, buffer_size=int(spec["buffer_size"]), **replay,
                 learning_starts=int(spec["learning_starts"]), batch_size=int(spec["batch_size"]), tau=spec["tau"],
                 gamma=spec["gamma"], target_entropy=float(spec["target_entropy"]), seed=int(spec["seed"]),
                 policy_kwargs={"net_arch": list(spec["hidden"])}, device="cpu", verbose=0)
@@ -61,7 +78,7 @@ def main(spec: dict[str, Any]) -> int:
             return seconds < budget
 
     callback = Snapshots()
-    model.learn(total_timesteps=10**9, callback=callback)
+    model.learn(total_timesteps=TOTAL_TIMESTEPS, callback=callback)
     callback.save(time.time() - launched)  # the final policy
     print(json.dumps({"env_steps": int(model.num_timesteps), "updates": int(model._n_updates)}))
     return 0
