@@ -4,6 +4,11 @@ All episodes run at once in one `NavBatch` (K = number of episodes), so 64 episo
 seconds. Each robot keeps its own trajectory until it reaches its goal, collides or times out;
 finished robots are frozen. Writes `episodes.json` (every metric and the whole trajectory, so any
 tool can recompute them), `episodes.csv`, `summary.json` and `meta.json`.
+
+Each episode's `route` says whether its goal needs a way round obstacles: "straight" when the
+segment from the start to the goal is clear for the robot's disc on the map's static geometry
+(`map_stats.straight_line_clear`), else "detour"; `summary.json`'s `by_route` counts the outcomes
+of each, so where a policy fails (driving at a goal, or finding a way round) reads off the file.
 """
 
 from __future__ import annotations
@@ -21,15 +26,18 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from zenav.common.config import from_dict
+from zenav.common.map_stats import straight_line_clear
 from zenav.common.maps import MapError, NavMap, load_map, sample_eval_protocol
-from zenav.common.metrics import episode_metrics, summarise
+from zenav.common.metrics import OUTCOMES, episode_metrics, summarise
 from zenav.common.policy_file import PolicyFileError, policy_from_checkpoint, read_checkpoint
 from zenav.actors.policy import Policy
 from zenav.common.sim import EnvConfig, NavBatch
 
 log = logging.getLogger("zenav.eval")
 
-CSV_FIELDS = ("episode", "goal_x", "goal_y", "outcome", "steps", "time", "path_length", "lin_jerk", "ang_jerk", "return")
+CSV_FIELDS = ("episode", "goal_x", "goal_y", "outcome", "steps", "time", "path_length", "lin_jerk", "ang_jerk", "return",
+              "route")
+ROUTES = ("straight", "detour")
 
 
 class EvalError(ValueError):
@@ -203,6 +211,24 @@ def run_episodes(policy: Policy, cfg: EnvConfig, nav_map: NavMap, start, goals: 
     return records
 
 
+def goal_routes(nav_map: NavMap, start, goals: np.ndarray, robot_radius: float) -> list[str]:
+    """Per goal, "straight" if the segment from `start` is clear for a disc of `robot_radius` on the
+    map's static geometry (moving obstacles aside), else "detour"."""
+    clear = straight_line_clear(nav_map, (float(start[0]), float(start[1])), goals, robot_radius)
+    return [ROUTES[0] if ok else ROUTES[1] for ok in clear]
+
+
+def route_breakdown(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per route: its episodes, the count of each outcome and the success rate (None without episodes)."""
+    out = {}
+    for route in ROUTES:
+        outcomes = [r["outcome"] for r in records if r["route"] == route]
+        counts = {outcome: outcomes.count(outcome) for outcome in OUTCOMES}
+        out[route] = {"episodes": len(outcomes), "counts": counts,
+                      "success_rate": counts["success"] / len(outcomes) if outcomes else None}
+    return out
+
+
 def prepare(checkpoint: str | Path, map_name: str, episodes: int, seed: int = 0, env_overrides: dict[str, Any] | None = None):
     """Everything an evaluation needs: (policy, run config, env config, map, start, goals, where the goals came from).
 
@@ -234,9 +260,12 @@ def evaluate(checkpoint: str | Path, map_name: str, episodes: int, out: str | Pa
     t0 = time.perf_counter()
     records = run_episodes(policy, cfg, nav_map, start, goals, seed)
     wall = time.perf_counter() - t0
+    for record, route in zip(records, goal_routes(nav_map, start, goals, cfg.robot_radius), strict=True):
+        record["route"] = route
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summary = summarise(records)
+    summary["by_route"] = route_breakdown(records)
     summary["wall_s"] = wall
     meta = {
         "algo": run_config.get("algo"), "reward": cfg.reward, "map": str(map_name), "checkpoint": str(checkpoint),
@@ -253,7 +282,7 @@ def evaluate(checkpoint: str | Path, map_name: str, episodes: int, out: str | Pa
         writer.writerow(CSV_FIELDS)
         for r in records:
             writer.writerow([r["episode"], r["goal"][0], r["goal"][1], r["outcome"], r["steps"], r["time"],
-                             r["path_length"], r["lin_jerk"], r["ang_jerk"], r["return"]])
+                             r["path_length"], r["lin_jerk"], r["ang_jerk"], r["return"], r["route"]])
     return summary
 
 

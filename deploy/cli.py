@@ -366,6 +366,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
     lo, hi = summary["success_ci"]
     print(f"{args.map}: success {rates['success']:.1%} (95% CI {lo:.1%}-{hi:.1%}), collision {rates['collision']:.1%}, "
           f"timeout {rates['timeout']:.1%} over {summary['episodes']} episodes in {summary['wall_s']:.1f} s")
+    routes = []
+    for route, part in summary["by_route"].items():
+        if part["episodes"]:
+            counts = part["counts"]
+            routes.append(f"{route} {counts['success']}/{part['episodes']} ({counts['collision']} collisions, "
+                          f"{counts['timeout']} timeouts)")
+    print("goals reached, by route from the start: " + ", ".join(routes))
     print(f"results in {args.out}: episodes.json, episodes.csv, summary.json, meta.json")
     return 0
 

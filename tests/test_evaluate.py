@@ -141,3 +141,30 @@ def test_zero_goals_is_a_clear_error(checkpoint):
     policy, _ = load_policy(checkpoint)
     with pytest.raises(EvalError, match="at least one goal"):
         run_episodes(policy, EnvConfig(max_steps=60), load_map("sparse"), (1.0, 1.0, 0.0), np.zeros((0, 2)), seed=0)
+
+
+def test_each_goal_is_straight_or_detour_and_the_summary_counts_each(checkpoint, tmp_path, capsys):
+    from zenav.deploy.cli import main
+
+    room = tmp_path / "room.yaml"
+    room.write_text(textwrap.dedent("""
+        bounds: [0, 0, 6, 6]
+        rectangles: [{center: [3.0, 3.0], size: [1.0, 1.0]}]
+        start: [1.0, 1.0, 0]
+        goals: [[5.0, 1.0], [5.0, 5.0], [1.0, 5.0], [4.2, 3.0]]
+    """))
+    # the diagonal to (5, 5) runs through the block, the line to (4.2, 3) clips its corner (it crosses
+    # x = 3.5 at y = 2.56, inside the block); the other two run 1 m from the outer walls
+    assert main(["eval", "--checkpoint", str(checkpoint), "--map", str(room), "--episodes", "4", "--out", str(tmp_path)]) == 0
+    episodes = json.loads((tmp_path / "episodes.json").read_text())
+    assert [ep["route"] for ep in episodes] == ["straight", "detour", "straight", "detour"]
+    by_route = json.loads((tmp_path / "summary.json").read_text())["by_route"]
+    for route, indices in (("straight", (0, 2)), ("detour", (1, 3))):
+        outcomes = [episodes[i]["outcome"] for i in indices]
+        assert by_route[route]["episodes"] == 2
+        assert by_route[route]["counts"] == {o: outcomes.count(o) for o in ("success", "collision", "timeout")}
+        assert by_route[route]["success_rate"] == outcomes.count("success") / 2
+    rows = (tmp_path / "episodes.csv").read_text().strip().splitlines()
+    assert rows[0].endswith(",route") and [row.rsplit(",", 1)[1] for row in rows[1:]] == [ep["route"] for ep in episodes]
+    straight = by_route["straight"]["counts"]
+    assert f"straight {straight['success']}/2 ({straight['collision']} collisions" in capsys.readouterr().out
