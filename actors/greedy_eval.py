@@ -38,13 +38,18 @@ class GreedyEvaluator:
     """Runs the map's start/goal protocol with the greedy policy and logs `eval/*` metrics."""
 
     def __init__(self, env_cfg: EnvConfig, eval_map: str, every: int, episodes: int, seed: int,
-                 executor: Executor | None = None, on_best: Callable[[WeightsMessage, int, float], None] | None = None) -> None:
+                 executor: Executor | None = None, on_best: Callable[[WeightsMessage, int, float], None] | None = None,
+                 target: float | None = None, on_target: Callable[[int, float], None] | None = None) -> None:
         self.every = every
         self.executor = executor
         """Where the episodes run (None: in the calling thread)."""
         self.on_best = on_best
         """Called with (policy, env steps, success rate) whenever an evaluation is at least as good as every
         earlier one (so among equals the latest): the learner keeps that policy as run_dir/best.pt."""
+        self.target = target
+        self.on_target = on_target
+        """Called with (env steps, success rate) after an evaluation of at least `target` (and after
+        `on_best`, so best.pt already holds that policy): the run's `stop_at_success`."""
         self.best: tuple[int, float] | None = None
         """(env steps, success rate) of the best evaluation so far."""
         self.env_cfg = dataclasses.replace(env_cfg, map=eval_map)
@@ -84,6 +89,8 @@ class GreedyEvaluator:
                 self.on_best(msg, env_steps, rate)
             except Exception:  # keeping the best policy must never stop the learning curve
                 log.exception("could not keep the best policy")
+        if self.target is not None and rate >= self.target - 1e-9 and self.on_target is not None:
+            self.on_target(env_steps, rate)
         if logger is not None:
             logger.log(env_steps, **{
                 "eval/success_rate": rate,

@@ -62,13 +62,16 @@ class StopReason(str, enum.Enum):
     STOP_REQUESTED = "stop requested"
     INTERRUPTED = "interrupted"
     """A user's Ctrl-C or SIGTERM (the in-process run; the supervisor marks a distributed run)."""
+    SOLVED = "eval target reached"
+    """A greedy evaluation on the eval map reached the run's `stop_at_success`."""
     DIVERGED = "diverged"
     FAILED = "failed"
     """The learner process died or raised; see its log."""
 
     @property
     def budget_met(self) -> bool:
-        return self in (StopReason.MAX_UPDATES, StopReason.MAX_ENV_STEPS, StopReason.MAX_SECONDS)
+        """The run ended as configured: a budget spent, or its eval target reached."""
+        return self in (StopReason.MAX_UPDATES, StopReason.MAX_ENV_STEPS, StopReason.MAX_SECONDS, StopReason.SOLVED)
 
 
 class EpisodeSummary(NamedTuple):

@@ -41,6 +41,9 @@ def _run_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--map", help="training map: a built-in map (train|validation|sparse|cluttered|rooms|empty, each also X-dynamic), procedural:FAMILY[+FAMILY...] or a map YAML (default: train)")
     p.add_argument("--eval-map", dest="eval_map", help="unseen map for the greedy learning curve (default: validation)")
     p.add_argument("--eval-every", dest="eval_every_steps", type=nonnegative_int, help="env steps between greedy evaluations on the eval map (0: off; default 20000)")
+    p.add_argument("--stop-at-success", dest="stop_at_success", type=float, metavar="RATE",
+                   help="end the run at the first greedy evaluation on the eval map with at least this success rate "
+                        "(0 < RATE <= 1), its policy kept as best.pt (default: train for the whole budget)")
     p.add_argument("--steps", type=positive_int, help="budget in env steps (the run stops at it, at most one actor frame over)")
     p.add_argument("--minutes", type=positive_float, help="budget in wall-clock minutes (default budget: 10 minutes)")
     p.add_argument("--seed", type=nonnegative_int, help="random seed (default: 0)")
@@ -218,7 +221,7 @@ def _run_config(args: argparse.Namespace):
     from zenav.deploy.runconfig import load_run_config
 
     flags = {k: getattr(args, k, None) for k in (
-        "name", "algo", "reward", "profile", "map", "eval_map", "eval_every_steps", "steps", "minutes", "seed", "run_dir",
+        "name", "algo", "reward", "profile", "map", "eval_map", "eval_every_steps", "stop_at_success", "steps", "minutes", "seed", "run_dir",
         "actors", "envs_per_actor", "two_core", "device")}
     listen = getattr(args, "listen", None)
     if isinstance(listen, str):

@@ -72,6 +72,10 @@ class RunConfig:
     """Evaluate the greedy policy every this many env steps (0: never)."""
     eval_episodes: int = 64
     """Episodes per evaluation (the map's fixed goal list)."""
+    stop_at_success: float | None = None
+    """End the run at the first greedy evaluation on eval_map whose success rate is at least this
+    (0 < rate <= 1), that policy kept as best.pt; None: train for the whole budget. A stop decided on
+    the validation map: evaluate the test maps afterwards."""
     actors: int = 0
     """Actor processes (0: one per free core, at least one)."""
     envs_per_actor: int = 16
@@ -200,6 +204,11 @@ def validate_run_config(cfg: RunConfig) -> None:
                       ("steps_per_publish", 1), ("seed", 0)):
         if getattr(cfg, name) < low:
             raise ConfigError(f"{name} must be >= {low}, got {getattr(cfg, name)}")
+    if cfg.stop_at_success is not None:
+        if not 0.0 < cfg.stop_at_success <= 1.0:
+            raise ConfigError(f"stop_at_success must be in (0, 1] (a success rate), got {cfg.stop_at_success}")
+        if cfg.eval_every_steps == 0:
+            raise ConfigError("stop_at_success needs greedy evaluations: set eval_every_steps > 0 (--eval-every)")
     if cfg.steps is not None and cfg.steps < 1:
         raise ConfigError(f"steps must be >= 1, got {cfg.steps}")
     if cfg.minutes is not None and not cfg.minutes > 0:

@@ -156,6 +156,7 @@ class Learner:
         """Checkpoint writes refused (a full disk, a read-only directory...) in this process."""
         self._checkpoint_error: str | None = None
         self.stop_reason: StopReason | None = None
+        self._target_detail: str | None = None  # set by reach_target (the eval thread): ends the run as SOLVED
         self.stop_detail: str = ""
         """The reason in words, e.g. "max_env_steps 20000 reached" or the divergence's message."""
         self.last_checkpoint: Path | None = None
@@ -731,7 +732,9 @@ class Learner:
     # ---- the loop --------------------------------------------------------------------------
 
     def budget_reached(self) -> tuple[StopReason, str] | None:
-        """The budget this run has spent (with the reason in words), or None."""
+        """The budget this run has spent, or its eval target reached (with the reason in words), or None."""
+        if self._target_detail is not None:
+            return StopReason.SOLVED, self._target_detail
         if self.cfg.max_updates is not None and self.updates >= self.cfg.max_updates:
             return StopReason.MAX_UPDATES, f"max_updates {self.cfg.max_updates} reached"
         if self.cfg.max_env_steps is not None and self.env_steps >= self.cfg.max_env_steps:
@@ -739,6 +742,13 @@ class Learner:
         if self.cfg.max_seconds is not None and self.clock() - self._run_start >= self.cfg.max_seconds:
             return StopReason.MAX_SECONDS, f"max_seconds {self.cfg.max_seconds} reached"
         return None
+
+    def reach_target(self, detail: str) -> None:
+        """End the run at the loop's next check: a greedy evaluation reached `stop_at_success` (`detail`
+        says how). Safe to call from the evaluation thread; the loop does the stopping."""
+        if self._target_detail is None:
+            self._target_detail = detail
+            log.info("eval target reached: %s; stopping", detail)
 
     def stop(self, reason: StopReason, detail: str = "") -> None:
         """Record why the run stops (the loop ends at its next check)."""

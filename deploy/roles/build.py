@@ -72,7 +72,11 @@ def build_learner(cfg: RunConfig, run_dir: Path, stream: TransitionStream, weigh
     evaluator = None
     if cfg.eval_every_steps > 0:
         evaluator = GreedyEvaluator(cfg.env_config(), cfg.eval_map, cfg.eval_every_steps, cfg.eval_episodes, cfg.seed,
-                                    on_best=lambda msg, steps, rate: learner.keep_best(msg, steps, rate, cfg.eval_map))
+                                    on_best=lambda msg, steps, rate: learner.keep_best(msg, steps, rate, cfg.eval_map),
+                                    target=cfg.stop_at_success,
+                                    on_target=lambda steps, rate: learner.reach_target(
+                                        f"{rate:.1%} on {cfg.eval_map} at {steps:,} env steps >= stop_at_success "
+                                        f"{cfg.stop_at_success}"))
         evaluator.best = kept_best(run_dir, cfg.eval_map)  # a resumed run only replaces it with a better one
     return LearnerParts(learner, algorithm, logger, evaluator)
 
