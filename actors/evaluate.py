@@ -28,7 +28,7 @@ import numpy as np
 from zenav.common.config import from_dict
 from zenav.common.map_stats import straight_line_clear
 from zenav.common.maps import MapError, NavMap, load_map, sample_eval_protocol
-from zenav.common.metrics import OUTCOMES, episode_metrics, summarise
+from zenav.common.metrics import episode_metrics, outcome_counts, summarise
 from zenav.common.policy_file import PolicyFileError, policy_from_checkpoint, read_checkpoint
 from zenav.actors.policy import Policy
 from zenav.common.sim import EnvConfig, NavBatch
@@ -222,10 +222,10 @@ def route_breakdown(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     """Per route: its episodes, the count of each outcome and the success rate (None without episodes)."""
     out = {}
     for route in ROUTES:
-        outcomes = [r["outcome"] for r in records if r["route"] == route]
-        counts = {outcome: outcomes.count(outcome) for outcome in OUTCOMES}
-        out[route] = {"episodes": len(outcomes), "counts": counts,
-                      "success_rate": counts["success"] / len(outcomes) if outcomes else None}
+        episodes = [r for r in records if r["route"] == route]
+        counts = outcome_counts(episodes)
+        out[route] = {"episodes": len(episodes), "counts": counts,
+                      "success_rate": counts["success"] / len(episodes) if episodes else None}
     return out
 
 

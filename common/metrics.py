@@ -184,18 +184,24 @@ def describe(values: Sequence[float] | np.ndarray) -> dict[str, float | int | No
     }
 
 
-def summarise(episodes: Sequence[Mapping[str, Any]], confidence: float = 0.95) -> dict[str, Any]:
-    """Counts and rates of each outcome, the success rate's Wilson interval, and `describe` of
-    every metric in SUMMARY_METRICS over the successful episodes ("metrics"), plus the mean
-    return over all episodes ("mean_return_all", None when there are none).
-    """
-    n = len(episodes)
+def outcome_counts(episodes: Sequence[Mapping[str, Any]]) -> dict[str, int]:
+    """How many episodes ended with each outcome of OUTCOMES; ValueError for any other outcome."""
     counts = {outcome: 0 for outcome in OUTCOMES}
     for episode in episodes:
         outcome = episode["outcome"]
         if outcome not in counts:
             raise ValueError(f"unknown outcome {outcome!r}; expected one of {OUTCOMES}")
         counts[outcome] += 1
+    return counts
+
+
+def summarise(episodes: Sequence[Mapping[str, Any]], confidence: float = 0.95) -> dict[str, Any]:
+    """Counts and rates of each outcome, the success rate's Wilson interval, and `describe` of
+    every metric in SUMMARY_METRICS over the successful episodes ("metrics"), plus the mean
+    return over all episodes ("mean_return_all", None when there are none).
+    """
+    n = len(episodes)
+    counts = outcome_counts(episodes)
     rates = {outcome: (count / n if n else None) for outcome, count in counts.items()}
     low, high = wilson_interval(counts["success"], n, confidence)
     successes = [episode for episode in episodes if episode["outcome"] == "success"]
