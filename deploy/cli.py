@@ -199,7 +199,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--peer", choices=["sb3", "none"], default="sb3",
                    help="solve: also time Stable-Baselines3's SAC the same way (default sb3)")
     p.add_argument("--keep-runs", metavar="DIR", help="solve: keep the run directories here (default: a temporary folder)")
-    p.add_argument("--table", action="store_true", help="solve: print the markdown tables of the results in --out (per run; validation success at the same update counts), train nothing")
+    p.add_argument("--pool", action="append", metavar="DIR",
+                   help="solve --table: also read this results folder (repeatable); the config table pools the runs "
+                        "of the same label and settings across the folders")
+    p.add_argument("--table", action="store_true", help="solve: print the markdown tables of the results in --out (per config, its seeds pooled; per run; "
+                        "validation success at the same update counts), train nothing")
 
     p = sub.add_parser("demo", help="a short scripted rollout rendered to a PNG (map, lidar, SLAM grid)")
     p.add_argument("--map", default="train")
@@ -471,12 +475,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
         from zenav.deploy.bench.scaling import run as run_scaling
         run_scaling(json_out=args.json)
     elif args.what == "solve":
-        from zenav.deploy.bench.solve import SolveError, parse_train_args, results_table, run as run_solve, updates_table
+        from zenav.deploy.bench.solve import (SolveError, configs_table, parse_train_args, results_table, run as run_solve,
+                                              updates_table)
         if args.table:
-            print(results_table(Path(args.out)))
+            folders = [Path(args.out), *(Path(d) for d in args.pool or [])]
+            missing = [str(d) for d in folders if not d.is_dir()]
+            if missing:
+                raise SystemExit(f"zenav bench solve: no results folder {', '.join(missing)}")
+            print(configs_table(folders))
             print()
-            print(updates_table(Path(args.out)))
+            print(results_table(folders))
+            print()
+            print(updates_table(folders))
             return 0
+        if args.pool:
+            raise SystemExit("zenav bench solve: --pool goes with --table (it only reads results)")
         try:
             seeds = [int(part) for part in args.seeds.split(",") if part.strip()]
         except ValueError:

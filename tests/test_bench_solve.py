@@ -63,6 +63,36 @@ def test_success_at_updates_reads_every_run_after_the_same_training(tmp_path: Pa
     assert rows[4] == "| **X**, median | zenav | 2 seeds | | | 35.0% | 63.3% (1/2) |"
 
 
+def test_the_config_table_pools_the_seeds_of_one_config_across_folders(tmp_path: Path):
+    def record(seed, points, cluttered, lr=1e-3, label="X"):
+        curve = _curve(points)  # updates 0, 50, 100...: the last point's updates over its t is the rate
+        return {"label": label, "kind": "zenav", "seed": seed, "minutes": 10.0, "train_args": [],
+                "resolved": {"algo": {"seed": seed, "actor_lr": lr}}, "curve": curve,
+                "reach": {f"{int(100 * th)}": solve.first_reach(curve, th) for th in solve.THRESHOLDS},
+                "final": {"validation": {"success": curve[-1]["success"]}, "cluttered": {"success": cluttered}}}
+
+    screens = {"A": [record(0, [(30, 0.5), (60, 0.8), (90, 0.96), (120, 0.9)], 0.875)],
+               "B": [record(1, [(30, 0.25), (60, 0.5), (90, 0.75), (100, 0.75)], 0.75),
+                     record(2, [(30, 0.5), (60, 0.9), (90, 0.95), (150, 1.0)], 1.0),
+                     record(3, [(30, 0.5)], 0.5, lr=3e-4)]}  # the same label, other settings: not pooled
+    for folder, runs in screens.items():
+        (tmp_path / folder / "X").mkdir(parents=True)
+        for r in runs:
+            (tmp_path / folder / "X" / f"zenav-seed{r['seed']}.json").write_text(json.dumps(r))
+    rows = solve.configs_table([tmp_path / "A", tmp_path / "B"]).splitlines()
+    assert len(rows) == 4
+    # seeds 0-2 pooled: rates 150/120, 150/100, 150/150 updates/s -> median 1.25, shown as 1; finals 90, 75, 100%;
+    # last three 88.7, 66.7, 95%; best 96, 75, 100%; 80% at 60 s, never, 60 s; 90% at 90, never, 60;
+    # 95% at 90 s, never, 90 s -> 90 s (2/3); cluttered 87.5, 75, 100%
+    assert rows[2] == ("| X | zenav | 3 | 1 | 90.0% [75.0-100.0] | 88.7% | 96.0% | 60 s (2/3) | 90 s (2/3) | 90 s (2/3) "
+                       "| 87.5% [75.0-100.0] |")
+    assert rows[3].startswith("| X (settings 2) | zenav | 1 | 0 | 50.0% [50.0-50.0] | 50.0% | 50.0% | never (0/1) |")
+    # one folder alone: its own seeds only; one of two never got there, so the median is beyond the budget
+    alone = solve.configs_table(tmp_path / "B").splitlines()
+    assert alone[2].startswith("| X | zenav | 2 | 1 | 87.5% [75.0-100.0] |")
+    assert alone[2].endswith("| never (1/2) | never (1/2) | never (1/2) | 87.5% [75.0-100.0] |")
+
+
 def test_cpu_probe_counts_the_flops_of_its_matrix_products():
     ticks = iter([0.0, 0.0, 0.5, 1.0])  # the probe's start, then one check after each batch of 20 products
     # 40 products of 128 x 128 matrices (2 * 128^3 flops each) in 1.0 s of the fake clock
@@ -76,6 +106,17 @@ def test_bad_arguments_are_refused_with_a_reason(tmp_path: Path):
         solve.run([0], 0.0, 10.0, [], "x", tmp_path, peer="none")
     with pytest.raises(solve.SolveError, match="SAC"):
         solve.peer_settings(["--algo", "td3"])
+
+
+def test_the_table_command_refuses_a_missing_folder_and_pool_without_table(tmp_path: Path, capsys):
+    from zenav.deploy.cli import main
+
+    with pytest.raises(SystemExit, match="no results folder .*nowhere"):
+        main(["bench", "solve", "--table", "--out", str(tmp_path), "--pool", str(tmp_path / "nowhere")])
+    with pytest.raises(SystemExit, match="--pool goes with --table"):
+        main(["bench", "solve", "--out", str(tmp_path), "--pool", str(tmp_path), "--peer", "none"])
+    assert main(["bench", "solve", "--table", "--out", str(tmp_path), "--pool", str(tmp_path)]) == 0
+    assert "| config | kind | runs |" in capsys.readouterr().out  # empty folders: the headers alone
 
 
 def test_peer_gets_the_zenav_runs_network_batch_and_rates():

@@ -27,8 +27,10 @@ Results are resumable: each (label, kind, seed) is written to `<out>/<label>/<ki
 as it finishes and skipped when the file is there; `<out>/<label>/summary.json` holds the
 medians and ranges over every seed measured there with the same settings (so a screen that
 interleaves its configs, one call per seed, ends with a summary of all of them), and
-`<out>/solve.png` the curves of every label in `<out>`, against minutes and against updates. `--table` prints, from the files alone, a row per run and the validation
-success at the same numbers of updates (`updates_table`), which the machine's speed does not move.
+`<out>/solve.png` the curves of every label in `<out>`, against minutes and against updates. `--table` prints, from the files alone, a row per config with its
+runs pooled (`configs_table`; `--pool DIR` adds the runs of more folders, so screens that ran the
+same config can be read together), a row per run, and the validation success at the same numbers of
+updates (`updates_table`), which the machine's speed does not move.
 """
 
 from __future__ import annotations
@@ -410,8 +412,20 @@ def parse_train_args(text: str) -> list[str]:
     return shlex.split(text or "")
 
 
-def results_table(out: Path) -> str:
-    """A markdown table of every (label, kind, seed) result under `out` (`zenav bench solve --table`), from the files alone.
+def _records(out: Path | list[Path]) -> list[dict[str, Any]]:
+    """Every run record under one results folder or several, folder by folder, in file order."""
+    folders = [out] if isinstance(out, (str, Path)) else list(out)
+    return [json.loads(path.read_text()) for folder in folders for path in sorted(Path(folder).glob("*/*-seed*.json"))]
+
+
+def _last3(curve: list[dict[str, Any]]) -> float:
+    """The mean success of a curve's last three snapshots (in time order)."""
+    return float(np.mean([p["success"] for p in sorted(curve, key=lambda p: p["t"])[-3:]]))
+
+
+def results_table(out: Path | list[Path]) -> str:
+    """A markdown table of every (label, kind, seed) result under `out` (one results folder or several;
+    `zenav bench solve --table`), from the files alone.
 
     Columns: updates and env steps at the end, the greedy success on the validation map (best
     snapshot, mean of the last three, final policy), the seconds to 80/90/95% on it, and the final
@@ -419,10 +433,9 @@ def results_table(out: Path) -> str:
     rows = ["| config | kind | seed | updates | env steps | val. best | val. last 3 | val. final | to 80 / 90 / 95% (s) | cluttered "
             "| cluttered, best-on-val. snapshot |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for path in sorted(Path(out).glob("*/*-seed*.json")):
-        r = json.loads(path.read_text())
+    for r in _records(out):
         curve = sorted(r["curve"], key=lambda p: p["t"])
-        last3 = float(np.mean([p["success"] for p in curve[-3:]]))
+        last3 = _last3(curve)
         reach = " / ".join("-" if r["reach"][k] is None else f"{r['reach'][k]['t']:.0f}" for k in ("80", "90", "95"))
         rows.append(f"| {r['label']} | {r['kind']} | {r['seed']} | {curve[-1]['updates']:,} | {curve[-1]['env_steps']:,} | "
                     f"{100 * max(p['success'] for p in curve):.1f}% | {100 * last3:.1f}% | {100 * r['final']['validation']['success']:.1f}% | "
@@ -442,7 +455,7 @@ def success_at_updates(curve: list[dict[str, Any]], mark: int, last: int = 3) ->
     return float(np.mean(before)) if before else None
 
 
-def updates_table(out: Path, marks: tuple[int, ...] = UPDATE_MARKS) -> str:
+def updates_table(out: Path | list[Path], marks: tuple[int, ...] = UPDATE_MARKS) -> str:
     """A markdown table of each run's validation success at the same numbers of gradient updates
     (`success_at_updates`: the mean of the last three snapshots at or before each mark).
 
@@ -456,8 +469,7 @@ def updates_table(out: Path, marks: tuple[int, ...] = UPDATE_MARKS) -> str:
               *(f"val. by {m // 1000}k updates" for m in marks)]
     rows = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     by_config: dict[tuple[str, str], list[list[float | None]]] = {}
-    for path in sorted(Path(out).glob("*/*-seed*.json")):
-        r = json.loads(path.read_text())
+    for r in _records(out):
         curve = sorted(r["curve"], key=lambda p: p["t"])
         values = [success_at_updates(curve, m) for m in marks]
         by_config.setdefault((r["label"], r["kind"]), []).append(values)
@@ -473,4 +485,51 @@ def updates_table(out: Path, marks: tuple[int, ...] = UPDATE_MARKS) -> str:
             cell = f"{100 * float(np.median(got)):.1f}%" if got else "-"
             cells.append(cell if len(got) == len(column) or not got else f"{cell} ({len(got)}/{len(column)})")
         rows.append(f"| **{label}**, median | {kind} | {len(runs)} seeds | | | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def _settings_key(record: dict[str, Any]) -> str:
+    """What must match for two runs to be seeds of one config: the label, the kind, the flags, the budget and
+    the settings the run resolved to (its seed aside)."""
+    resolved = json.loads(json.dumps(record.get("resolved", {})))
+    resolved.get("algo", {}).pop("seed", None)
+    return json.dumps([record["label"], record["kind"], record.get("train_args"), record.get("minutes"), resolved], sort_keys=True)
+
+
+def configs_table(out: Path | list[Path]) -> str:
+    """A markdown table with one row per config, its runs pooled over every folder in `out` (the same
+    label, kind, flags, budget and resolved settings; seed aside): medians over the runs, ranges in brackets.
+
+    Columns: runs, updates/s, the validation success of the final policy, of the last three snapshots
+    and of the best one, the seconds to 80/90/95% on validation (a run that never got there counts as
+    beyond the budget, so the median is "never" when half of them or more did not; the count reached
+    follows), and the final success on `cluttered` (shown, never used to choose). A label whose runs
+    resolved to different settings gets a row per settings, marked "settings 2", "settings 3"..."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for r in _records(out):
+        groups.setdefault(_settings_key(r), []).append(r)
+    rows = ["| config | kind | runs | updates/s (median) | val. final, median [min-max] | val. last 3 (median) | val. best (median) "
+            "| to 80% | to 90% | to 95% | cluttered final, median [min-max] |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    seen: dict[tuple[str, str], int] = {}
+    for runs in groups.values():
+        first = runs[0]
+        seen[(first["label"], first["kind"])] = seen.get((first["label"], first["kind"]), 0) + 1
+        name = first["label"] + (f" (settings {seen[(first['label'], first['kind'])]})" if seen[(first["label"], first["kind"])] > 1 else "")
+        summary = summarise(runs)
+        curves = [sorted(r["curve"], key=lambda p: p["t"]) for r in runs]
+        rates = [c[-1]["updates"] / c[-1]["t"] for c in curves if c and c[-1]["t"] > 0]
+
+        def pct(values: list[float]) -> str:
+            return f"{100 * float(np.median(values)):.1f}% [{100 * min(values):.1f}-{100 * max(values):.1f}]"
+
+        def reach(key: str) -> str:
+            e = summary[key]
+            t = e["median_t"]
+            return (f"{t:.0f} s" if t is not None and math.isfinite(t) else "never") + f" ({e['reached']})"
+
+        rows.append(f"| {name} | {first['kind']} | {len(runs)} | {float(np.median(rates)) if rates else 0.0:.0f} | "
+                    f"{pct([r['final']['validation']['success'] for r in runs])} | "
+                    f"{100 * float(np.median([_last3(c) for c in curves])):.1f}% | {100 * summary['best_validation']:.1f}% | "
+                    f"{reach('80')} | {reach('90')} | {reach('95')} | {pct([r['final']['cluttered']['success'] for r in runs])} |")
     return "\n".join(rows)
