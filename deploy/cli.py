@@ -198,7 +198,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="solve: seconds between policy snapshots, the learning curve's resolution (default 30)")
     p.add_argument("--peer", choices=["sb3", "none"], default="sb3",
                    help="solve: also time Stable-Baselines3's SAC the same way (default sb3)")
-    p.add_argument("--keep-runs", metavar="DIR", help="solve: keep the run directories here (default: a temporary folder)")
+    p.add_argument("--keep-runs", metavar="DIR", help="solve: keep the run directories (snapshots, logs) here; default: a temporary folder, "
+                        "each run's deleted once its record is written (a failed run's stays, with its log)")
     p.add_argument("--pool", action="append", metavar="DIR",
                    help="solve --table: also read this results folder (repeatable); the config table pools the runs "
                         "of the same label and settings across the folders")

@@ -148,6 +148,40 @@ def test_the_summary_covers_every_seed_measured_in_the_folder_with_the_same_sett
     assert json.loads((label / "summary.json").read_text())["zenav"]["seeds"] == [0, 1]
 
 
+def test_runs_in_the_temporary_folder_are_deleted_once_recorded_and_a_failed_one_stays(tmp_path: Path, monkeypatch):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    monkeypatch.setattr(solve, "cpu_probe", lambda: 1.0)
+    monkeypatch.setattr(solve, "resolved_settings", lambda run_dir: {})
+    curve = _curve([(30, 0.5), (60, 0.96)])
+    monkeypatch.setattr(solve, "evaluate_run", lambda *a, **k: {
+        "curve": curve, "reach": {f"{int(100 * th)}": solve.first_reach(curve, th) for th in solve.THRESHOLDS},
+        "final": {name: {"success": 0.9} for name in solve.FINAL_MAPS}})
+
+    def train(seed, minutes, snapshot_every, train_args, run_dir):
+        run_dir.mkdir(parents=True)
+        (run_dir / "train.log").write_text("trained")
+        if seed == 2:
+            raise solve.SolveError(f"exited 1; its log {run_dir / 'train.log'}")
+        return 0.0
+
+    monkeypatch.setattr(solve, "train_zenav", train)
+    out = tmp_path / "solve"
+    solve.run([0, 1], 0.1, 5.0, [], "x", out, peer="none")
+    assert sorted(p.name for p in (out / "x").glob("zenav-seed*.json")) == ["zenav-seed0.json", "zenav-seed1.json"]
+    assert list((tmp_path / "tmp").iterdir()) == []  # both runs' folders and the scratch folder: gone
+    solve.run([0], 0.1, 5.0, [], "x", out, peer="none")  # nothing to train: no scratch folder at all
+    assert list((tmp_path / "tmp").iterdir()) == []
+    with pytest.raises(solve.SolveError, match="its log"):
+        solve.run([2], 0.1, 5.0, [], "x", out, peer="none")
+    kept = list((tmp_path / "tmp").glob("zenav-solve-*/x-zenav-seed2-*/train.log"))
+    assert len(kept) == 1 and kept[0].read_text() == "trained"  # the failed run's log, which its error names
+    solve.run([3], 0.1, 5.0, [], "x", out, peer="none", keep_runs=tmp_path / "runs")
+    assert len(list((tmp_path / "runs").glob("x-zenav-seed3-*/train.log"))) == 1  # --keep-runs keeps them
+
+
 @pytest.mark.slow
 def test_a_tiny_real_run_gives_a_curve_finals_a_summary_and_a_figure(tmp_path: Path):
     out = tmp_path / "solve"

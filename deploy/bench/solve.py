@@ -39,6 +39,7 @@ import json
 import math
 import os
 import shlex
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -320,7 +321,10 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
     label_dir.mkdir(parents=True, exist_ok=True)
     kinds = ["zenav"] + (["sb3"] if peer == "sb3" else [])
     settings = peer_settings(train_args) if "sb3" in kinds else None
-    scratch = Path(keep_runs) if keep_runs else Path(tempfile.mkdtemp(prefix="zenav-solve-"))
+    # the runs' folders (snapshots, logs): under --keep-runs they stay; otherwise in a temporary folder made
+    # when the first run starts, each deleted once its record is written (a failed run's stays, with the log
+    # its error names)
+    scratch = Path(keep_runs) if keep_runs else None
 
     def asked(kind: str) -> dict[str, Any]:
         return {"minutes": minutes, "snapshot_every_s": snapshot_every,
@@ -337,6 +341,8 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
                                      f"use another --label or --out, or delete it to measure again")
                 print(f"{label} {kind} seed {seed}: done before ({path}), skipped", file=sys.stderr)
                 continue
+            if scratch is None:
+                scratch = Path(tempfile.mkdtemp(prefix="zenav-solve-"))
             run_dir = scratch / f"{label}-{kind}-seed{seed}-{int(time.time())}"
             print(f"{label} {kind} seed {seed}: training {minutes} min in {run_dir} ...", file=sys.stderr, flush=True)
             probe_before = cpu_probe()
@@ -360,9 +366,16 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
                       **({"resolved": resolved_settings(run_dir)} if kind == "zenav" else {}),
                       **evaluated, "machine": machine_info()}
             path.write_text(json.dumps(_jsonable(record), indent=1))
+            if not keep_runs:
+                shutil.rmtree(run_dir, ignore_errors=True)
             reach = record["reach"]["95"]
             print(f"{label} {kind} seed {seed}: 95% at {reach['t'] if reach else 'never'} s; final "
                   + ", ".join(f"{m} {100 * record['final'][m]['success']:.1f}%" for m in FINAL_MAPS), file=sys.stderr)
+    if not keep_runs and scratch is not None:
+        try:
+            scratch.rmdir()
+        except OSError:  # not empty: something else wrote there
+            pass
     # the summary covers every seed measured in this folder with these settings, not only this call's
     # (a screen that interleaves configs calls this once per seed)
     results = {kind: measured(label_dir, kind, asked(kind)) for kind in kinds}
