@@ -120,7 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
     _run_key_flag(p)
 
     p = sub.add_parser("eval", help="evaluate a checkpoint's greedy policy on a map (64 episodes)")
-    p.add_argument("--checkpoint", required=True, help="a latest.pt, or a run directory")
+    p.add_argument("--checkpoint", required=True, action="append",
+                   help="a latest.pt, a snapshot, or a run directory; repeat it to drive the same goals with several "
+                        "policies and see which goals fail across them (goals.csv, policies.csv, across.json, goals.png)")
     p.add_argument("--map", default="sparse", help="a built-in map (train|sparse|cluttered|validation|rooms|empty, each also X-dynamic) or FILE.yaml (default: sparse)")
     p.add_argument("--episodes", type=positive_int, default=64)
     p.add_argument("--out", required=True, help="output directory (episodes.json/.csv, summary.json, meta.json)")
@@ -363,11 +365,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from zenav.actors.evaluate import evaluate, parse_env_overrides
 
     overrides = parse_env_overrides(args.env_overrides)
-    summary = evaluate(args.checkpoint, args.map, args.episodes, args.out, seed=args.seed, env_overrides=overrides)
+    if len(args.checkpoint) > 1:
+        return _eval_across(args, overrides)
+    checkpoint = args.checkpoint[0]
+    summary = evaluate(checkpoint, args.map, args.episodes, args.out, seed=args.seed, env_overrides=overrides)
     if args.video:
         from zenav.deploy.experiment.video import render_episodes
 
-        path = render_episodes(args.checkpoint, args.map, args.video, Path(args.out) / "episodes.mp4", seed=args.seed,
+        path = render_episodes(checkpoint, args.map, args.video, Path(args.out) / "episodes.mp4", seed=args.seed,
                                env_overrides=overrides)
         print(f"video: {path}")
     rates = summary["rates"]
@@ -382,6 +387,29 @@ def cmd_eval(args: argparse.Namespace) -> int:
                           f"{counts['timeout']} timeouts)")
     print("goals reached, by route from the start: " + ", ".join(routes))
     print(f"results in {args.out}: episodes.json, episodes.csv, summary.json, meta.json")
+    return 0
+
+
+def _eval_across(args: argparse.Namespace, overrides: dict) -> int:
+    """`zenav eval` with several checkpoints: the same goals for each, and which goals fail across them."""
+    from zenav.actors.evaluate import EvalError
+    from zenav.deploy.experiment.goal_failures import evaluate_across
+
+    import numpy as np
+
+    if args.video:
+        raise EvalError("--video renders one checkpoint's episodes: give a single --checkpoint with it")
+    result = evaluate_across(args.checkpoint, args.map, args.episodes, args.out, seed=args.seed, env_overrides=overrides,
+                             log=lambda line: print(line, flush=True))
+    n, c = len(result["policies"]), result["concentration"]
+    reached = sorted(p["success"] for p in result["policies"])
+    print(f"{args.map}: {n} policies, {result['episodes']} goals; reached per policy {reached[0]}-{reached[-1]} "
+          f"(median {float(np.median(reached)):g}); goals reached by every policy: {result['always_reached']}, by none: "
+          f"{result['never_reached']}")
+    if c["share"] is not None:
+        print(f"the worst {c['worst_goals']} goals hold {c['share']:.0%} of the {c['failures']} failures; with each "
+              f"policy's failures on random goals {c['random_median']:.0%} (95th percentile {c['random_95']:.0%}, p = {c['p']:.4f})")
+    print(f"results in {args.out}: goals.csv, policies.csv, across.json, goals.png")
     return 0
 
 
@@ -557,7 +585,12 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         _use_run_key(args)
-        return COMMANDS[args.command](args) or 0
+        code = COMMANDS[args.command](args) or 0
+        sys.stdout.flush()  # a reader that went away shows here, in the handler below, not at the interpreter's exit
+        return code
+    except BrokenPipeError:  # the reader went away (`zenav ... | head`): not an error of ours, and nothing left to say
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit's flush of stdout does not fail again
+        return 0
     except (ConfigError, MapError, ValueError, OSError) as err:  # a bad setting or an unwritable run dir: one line
         if args.verbose:
             raise

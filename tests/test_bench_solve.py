@@ -206,3 +206,15 @@ def test_a_tiny_real_run_gives_a_curve_finals_a_summary_and_a_figure(tmp_path: P
     assert again["zenav"] == summary["zenav"]
     with pytest.raises(solve.SolveError, match="other settings"):  # other settings under the same label: refused
         solve.run([0], 0.25, 5.0, ["--hidden", "64,64"], "tiny", out, peer="none", episodes=8)
+
+
+def test_a_reader_that_goes_away_is_not_an_error():
+    """`zenav bench solve --table | head`: the pipe closes before the table is written; no traceback, no error line."""
+    import subprocess
+    import sys
+
+    folder = Path(__file__).resolve().parents[1] / "docs" / "results" / "solve" / "screen-anneal-10min"
+    script = f"'{sys.executable}' -m zenav bench solve --table --out '{folder}' 2>&1 >&3 | cat; exit ${{PIPESTATUS[0]}}"
+    # stdout goes to a pipe whose reader (`true`) has exited; stderr is what this test reads
+    proc = subprocess.run(["bash", "-c", f"exec 3> >(true); sleep 0.2; {script}"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout == "" and proc.stderr == ""

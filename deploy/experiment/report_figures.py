@@ -110,6 +110,18 @@ def _load_nav_map(map_name: str) -> tuple[Any, str]:
         return None, f"map {map_name!r} could not be loaded ({type(err).__name__}: {err})"
 
 
+def draw_map(ax: Any, nav_map: Any) -> None:
+    """The map's walls (black lines) and discs (grey) on `ax`, its limits set to the map's bounds."""
+    plt = _plt()
+    for x1, y1, x2, y2 in np.asarray(nav_map.segments).reshape(-1, 4):
+        ax.plot([x1, x2], [y1, y2], color="black", linewidth=1)
+    for cx, cy, radius in np.asarray(nav_map.circles).reshape(-1, 3):
+        ax.add_patch(plt.Circle((cx, cy), radius, color="dimgray"))
+    xmin, ymin, xmax, ymax = nav_map.bounds
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(ymin, ymax)
+
+
 def figure_trajectories(path: Path, results: list[EvalResult], map_name: str) -> str:
     """One panel per config, every episode's path over the map, coloured by outcome; returns a note."""
     plt = _plt()
@@ -121,13 +133,7 @@ def figure_trajectories(path: Path, results: list[EvalResult], map_name: str) ->
     fig, axes = plt.subplots(rows, columns, figsize=(4.2 * columns, 4.2 * rows), squeeze=False)
     for ax, result in zip(axes.flat, results):
         if nav_map is not None:
-            for x1, y1, x2, y2 in np.asarray(nav_map.segments).reshape(-1, 4):
-                ax.plot([x1, x2], [y1, y2], color="black", linewidth=1)
-            for cx, cy, radius in np.asarray(nav_map.circles).reshape(-1, 3):
-                ax.add_patch(plt.Circle((cx, cy), radius, color="dimgray"))
-            xmin, ymin, xmax, ymax = nav_map.bounds
-            ax.set_xlim(xmin, xmax)
-            ax.set_ylim(ymin, ymax)
+            draw_map(ax, nav_map)
         # one collection per outcome and one marker set each, not an artist per episode (64 per panel)
         paths: dict[str, list[np.ndarray]] = {}
         tracks: list[np.ndarray] = []
