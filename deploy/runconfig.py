@@ -29,7 +29,7 @@ from zenav.common.config import ConfigError, check_fields, from_dict, load_toml
 from zenav.common import procedural
 from zenav.common.maps import BUILTIN_MAPS
 from zenav.common.sim import EnvConfig
-from zenav.learner.config import AlgoConfig, LearnerServiceConfig, algo_config
+from zenav.learner.config import WEIGHTS_EVERY, AlgoConfig, LearnerServiceConfig, algo_config
 
 TABLES = ("run", "env", "algo", "learner", "actor")
 ACTOR_KEYS = ("steps_per_publish", "envs_per_actor")
@@ -52,6 +52,14 @@ One update per four env steps with a 300 000-row replay was ahead at 5 minutes (
 docs/results/solve/screen-5min/) but behind on validation at 10 minutes, `make train`'s budget
 (docs/results/solve/confirm-10min/), so the 10-minute default stays here. Every other algorithm
 and profile keeps one update per env step unless the config says otherwise."""
+FAST_SAC_WEIGHTS_EVERY = 10
+"""`zenav train`'s default for the small-profile SAC's weight broadcasts (when [learner] weights_every is
+not given): every 10 updates instead of `learner.config.WEIGHTS_EVERY` = 50, so the actors act with
+a policy at most 10 updates old. Over seven 10-minute seeds each, interleaved with the default of
+the day, it reached 95% on validation in 5 of 7 (median 515 s) against 2 of 7 (median beyond 10
+minutes), with the median of the last three snapshots 88.5% against 88.0%
+(docs/results/solve/confirm-weights-10min/ and screen-anneal-10min/). Every other algorithm and
+profile keeps 50 (the paper-sized actor is 2 MB a broadcast)."""
 
 
 @dataclass
@@ -287,6 +295,10 @@ def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | Non
             cfg.learner = dataclasses.replace(cfg.learner, samples_per_insert=FAST_SAC_UPDATES_PER_ENV_STEP * batch)
         if split_by_default(cfg.algo_overrides):
             cfg.algo_overrides = {**cfg.algo_overrides, "split_update": True}
+        if cfg.learner.weights_every is None:
+            cfg.learner = dataclasses.replace(cfg.learner, weights_every=FAST_SAC_WEIGHTS_EVERY)
+    if cfg.learner.weights_every is None:  # everything else: the service's default, written out for config.json
+        cfg.learner = dataclasses.replace(cfg.learner, weights_every=WEIGHTS_EVERY)
     validate_run_config(cfg)
     # one source of truth: the resolved values everywhere they are held, so config.json records what runs
     max_steps, max_seconds = cfg.budget()

@@ -229,6 +229,11 @@ class AlgoConfig:
         return 1 if self.algo == "ddpg" else 2
 
 
+WEIGHTS_EVERY = 50
+"""Updates between weight broadcasts where `LearnerServiceConfig.weights_every` is left as None (the paper
+profile and every algorithm but the small SAC)."""
+
+
 @dataclass
 class LearnerServiceConfig:
     """How the learner paces, publishes, logs, checkpoints and stops (the algorithm's own settings are AlgoConfig)."""
@@ -243,8 +248,10 @@ class LearnerServiceConfig:
     """Upper bound on gradient updates in one `step()`, so ingest, weights and status stay responsive."""
     max_items_per_step: int = 256
     """Upper bound on stream items drained in one `step()`."""
-    weights_every: int = 50
-    """Publish actor weights every this many updates (version 0 goes out at start)."""
+    weights_every: int | None = None
+    """Publish actor weights every this many updates (version 0 goes out at start); None: every
+    `WEIGHTS_EVERY` = 50, except for `zenav train`'s small-profile SAC, where None means every 10
+    (`FAST_SAC_WEIGHTS_EVERY`: chosen by `zenav bench solve`, the confirmation of 2026-12-22)."""
     checkpoint_every_s: float = 60.0
     """Write run_dir/latest.pt at least this often, in seconds (0: only by updates and at the end).
 
@@ -301,9 +308,16 @@ class LearnerServiceConfig:
     good_state_every: int = 1000
     """Keep the algorithm's state in memory as "last good" every this many updates (and at start)."""
 
+    @property
+    def publish_every(self) -> int:
+        """The updates between weight broadcasts: `weights_every`, or `WEIGHTS_EVERY` when it is left as None."""
+        return WEIGHTS_EVERY if self.weights_every is None else self.weights_every
+
     def __post_init__(self) -> None:
         for name in ("max_updates_per_step", "max_items_per_step", "weights_every", "log_every", "episode_window",
                      "max_senders", "divergence_skip_limit", "good_state_every"):
+            if name == "weights_every" and self.weights_every is None:  # the default: resolved by publish_every
+                continue
             if getattr(self, name) < 1:
                 raise ConfigError(f"learner {name} must be at least 1, got {getattr(self, name)}")
         for name in ("min_replay_size", "max_updates", "max_env_steps"):  # None: off; a number: a real bound

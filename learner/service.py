@@ -470,7 +470,7 @@ class Learner:
             self._train_count += 1
             if self.updates % self.cfg.good_state_every == 0:
                 self._keep_good_state()
-            if self.updates % self.cfg.weights_every == 0:
+            if self.updates % self.cfg.publish_every == 0:
                 self.publish_weights(self.version + 1)
             if self.cfg.checkpoint_every_updates and self.updates % self.cfg.checkpoint_every_updates == 0:
                 self.checkpoint()

@@ -7,6 +7,7 @@ import pytest
 
 from zenav.common.config import ConfigError
 from zenav.deploy.runconfig import load_run_config
+from zenav.learner.config import LearnerServiceConfig
 
 
 def _toml(tmp_path, text):
@@ -99,6 +100,21 @@ def test_the_fast_sac_default_is_one_update_per_two_env_steps_and_what_is_given_
     assert table1.learner.samples_per_insert is None and table1.algo_config().actor_lr == 3e-4
     assert table1.algo_config().n_step == 1  # the grid compares one-step targets, as the paper
     assert load_run_config(None, profile="paper").algo_config().buffer_size == 10**6
+
+
+def test_the_fast_sac_broadcasts_weights_every_10_updates_everything_else_every_50(tmp_path):
+    assert load_run_config(None).learner.weights_every == 10  # `zenav train` with nothing given
+    assert load_run_config(None, learner_flags={"weights_every": 50}).learner.weights_every == 50  # given: it wins
+    (tmp_path / "c.toml").write_text("[learner]\nweights_every = 25\n")
+    assert load_run_config(tmp_path / "c.toml").learner.weights_every == 25
+    assert load_run_config(None, algo="td3").learner.weights_every == 50
+    assert load_run_config(None, profile="paper").learner.weights_every == 50  # 2 MB a broadcast
+    assert load_run_config(None, table1=True).learner.weights_every == 50  # `zenav experiment`'s grid, as before
+    # a learner built without a run config (the library's API) broadcasts every 50; 0 is refused
+    assert LearnerServiceConfig().weights_every is None and LearnerServiceConfig().publish_every == 50
+    assert LearnerServiceConfig(weights_every=3).publish_every == 3
+    with pytest.raises(ConfigError, match="weights_every must be at least 1"):
+        LearnerServiceConfig(weights_every=0)
 
 
 def test_every_shipped_config_loads_and_the_worlds_config_is_the_experiments(tmp_path):

@@ -134,6 +134,7 @@ def figure(path: Path, result: dict[str, Any], nav_map: Any) -> None:
     hist.set_ylabel("goals")
     c = result["concentration"]
     if c["share"] is not None:
-        hist.set_title(f"worst {c['worst_goals']} goals hold {100 * c['share']:.0f}% of the {c['failures']} failures "
-                       f"(random placement: {100 * c['random_median']:.0f}%, 95th pct {100 * c['random_95']:.0f}%)", fontsize=9)
+        hist.set_title(f"the worst {c['worst_goals']} goals hold {100 * c['share']:.0f}% of the {c['failures']} failures\n"
+                       f"(each policy's failures on random goals: {100 * c['random_median']:.0f}%, "
+                       f"95th percentile {100 * c['random_95']:.0f}%)", fontsize=9)
     _save(fig, path)
