@@ -26,11 +26,13 @@ lock; the slots and their order are kept by two semaphores. CPU only.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import io
 import os
 import queue
 import signal
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import torch
@@ -62,6 +64,26 @@ def _flat_views(params: list[torch.Tensor], flat: torch.Tensor) -> list[torch.Te
 
 def _numel(module: nn.Module) -> int:
     return sum(param.numel() for param in module.parameters())
+
+
+class _OtherSideGone(Exception):
+    """The process on the other side of a lock died (it may have died holding it)."""
+
+
+@contextlib.contextmanager
+def _holding(lock: Any, other_alive: Callable[[], bool]) -> Iterator[None]:
+    """`with lock:` that gives up with _OtherSideGone once `other_alive()` is False.
+
+    A process killed while it holds a multiprocessing lock never releases it, so a plain `with`
+    would wait forever: the policy process, orphaned by a SIGKILLed learner, would live on holding
+    the learner's inherited stdout and stderr (a launcher reading them to their end then hangs)."""
+    while not lock.acquire(timeout=_POLL_S):
+        if not other_alive():
+            raise _OtherSideGone()
+    try:
+        yield
+    finally:
+        lock.release()
 
 
 @dataclasses.dataclass
@@ -100,6 +122,9 @@ def _policy_main(cfg: Any, obs_dim: int, act_dim: int, shared: _Shared, conn: An
     slots = shared.ring.shape[0]
     loaded, anneal = False, bool(cfg.lr_anneal_updates)
 
+    def learner_alive() -> bool:
+        return os.getppid() == parent_pid
+
     def step(apply: bool) -> None:
         """Take the next slot: one policy step on it (`apply`), or drop it (a state was loaded over it)."""
         consumed = int(shared.counters[_CONSUMED])
@@ -110,23 +135,23 @@ def _policy_main(cfg: Any, obs_dim: int, act_dim: int, shared: _Shared, conn: An
         if apply:
             if anneal:  # the rates the learner's critics' step uses for the same batch
                 sac.scale_rates(scale)
-            with shared.critics_lock, torch.no_grad():
+            with _holding(shared.critics_lock, learner_alive), torch.no_grad():
                 torch._foreach_copy_(critic_params, critic_views)
             try:
                 metrics = sac._actor_step(sac.qf, sac.generator, obs, sac.log_alpha.detach().exp())
             except DivergenceError as err:
                 text = str(err).encode()[: _MESSAGE_BYTES - 1]
-                with shared.actor_lock:
+                with _holding(shared.actor_lock, learner_alive):
                     shared.message.zero_()
                     shared.message[: len(text)] = torch.frombuffer(bytearray(text), dtype=torch.uint8)
                     shared.counters[_DIVERGED] += 1
             else:
                 publish([metrics[name] for name in METRIC_NAMES])
-        with shared.actor_lock:
+        with _holding(shared.actor_lock, learner_alive):
             shared.counters[_CONSUMED] = consumed + 1
 
     def publish(metrics: list[float] | None = None) -> None:
-        with shared.actor_lock, torch.no_grad():
+        with _holding(shared.actor_lock, learner_alive), torch.no_grad():
             torch._foreach_copy_(actor_views, actor_params)
             shared.log_alpha.copy_(sac.log_alpha.detach().reshape(1))
             if metrics is not None:
@@ -156,11 +181,11 @@ def _policy_main(cfg: Any, obs_dim: int, act_dim: int, shared: _Shared, conn: An
                     conn.send(("state", _to_bytes(policy_state(sac, sac.generator))))
                 continue
             if not shared.items.acquire(timeout=0.05):
-                if os.getppid() != parent_pid:  # the learner is gone
+                if not learner_alive():
                     return
                 continue
             step(apply=loaded)
-    except EOFError:  # the learner closed its end of the pipe (it exited): nothing to report to
+    except (EOFError, _OtherSideGone):  # the learner closed its end of the pipe, or died: nothing to report to
         return
     except BaseException as err:  # noqa: BLE001 (reported to the learner, which raises it there)
         try:
@@ -245,7 +270,7 @@ class PolicyStep:
     def pull(self, actor: nn.Module, log_alpha: torch.Tensor) -> None:
         """The actor and log-alpha of the last policy step published, into `actor` and `log_alpha`."""
         self._check()
-        with self.shared.actor_lock, torch.no_grad():
+        with self._hold(self.shared.actor_lock), torch.no_grad():
             if int(self.shared.counters[_DIVERGED]) > self._diverged:
                 self._diverged = int(self.shared.counters[_DIVERGED])
                 text = bytes(self.shared.message.tolist()).rstrip(b"\0").decode(errors="replace")
@@ -275,14 +300,14 @@ class PolicyStep:
 
     def push(self, critics: nn.Module) -> None:
         """The critics after this update's step, for the policy process's next step."""
-        with self.shared.critics_lock, torch.no_grad():
+        with self._hold(self.shared.critics_lock), torch.no_grad():
             torch._foreach_copy_(self._critic_views, list(critics.parameters()))
 
     def metrics(self) -> dict[str, float]:
         """The actor's and temperature's metrics of the last policy step published, and "policy_step_lag": the
         batches handed over that the policy process has not finished (0 or 1 while it keeps up; at most
         `slots` waiting and the one in hand)."""
-        with self.shared.actor_lock:
+        with self._hold(self.shared.actor_lock):
             values = self.shared.metrics.tolist()
             consumed = int(self.shared.counters[_CONSUMED])
         return {**dict(zip(METRIC_NAMES, values)), "policy_step_lag": float(self.submitted - consumed)}
@@ -293,7 +318,7 @@ class PolicyStep:
         """Give the policy process this state (actor, qf, their optimisers, log_alpha, rng_state);
         batches handed over before it are dropped."""
         self.push(critics)
-        with self.shared.actor_lock, torch.no_grad():
+        with self._hold(self.shared.actor_lock), torch.no_grad():
             torch._foreach_copy_(self._actor_views, list(actor.parameters()))
             self.shared.log_alpha.copy_(state["log_alpha"].reshape(1))
             alpha = float(state["log_alpha"].exp())
@@ -339,6 +364,16 @@ class PolicyStep:
         if reply == "error":
             raise PolicyProcessError(f"the policy process failed: {value}")
         return _from_bytes(value)
+
+    @contextlib.contextmanager
+    def _hold(self, lock: Any) -> Iterator[None]:
+        """The lock, or PolicyProcessError once the policy process is gone (it may have died holding it)."""
+        try:
+            with _holding(lock, self.process.is_alive):
+                yield
+        except _OtherSideGone:
+            self._check()
+            raise PolicyProcessError("the policy process exited") from None
 
     def _check(self) -> None:
         """PolicyProcessError if the policy process has exited (with its own error where it sent one)."""

@@ -154,6 +154,70 @@ def test_a_killed_policy_process_is_an_error_not_a_hang(split_sac):
         sac.state_dict()
 
 
+def test_a_policy_process_that_died_holding_a_lock_is_an_error_not_a_hang(split_sac):
+    """A process killed inside `with lock:` never releases it: the learner must not wait for it forever."""
+    sac = split_sac()
+    sac.update(make_batch(0))
+    sac._policy.shared.critics_lock.acquire()  # as if the policy process had died holding it
+    os.kill(sac._policy.process.pid, signal.SIGKILL)
+    sac._policy.process.join(timeout=10)
+    with pytest.raises(PolicyProcessError, match="exited with code -9"):
+        sac._policy.push(sac.qf)  # the critics' hand-over, which waits for that lock
+
+
+def _learner_that_dies_holding_the_locks(pids) -> None:
+    """A learner process for the next test: it takes both locks, hands a batch over, reports its policy
+    process's pid, and waits to be killed."""
+    import time
+
+    torch.set_num_threads(1)
+    sac = make_algorithm(small("sac", split_update=True))
+    sac.update(make_batch(0))
+    shared = sac._policy.shared
+    shared.critics_lock.acquire()
+    shared.actor_lock.acquire()
+    sac._policy.submit(torch.zeros(4, OBS_DIM))  # the policy process takes it and waits for a lock
+    pids.put(sac._policy.process.pid)
+    time.sleep(600)
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] == "Z"  # exited, not yet reaped by its new parent
+    except FileNotFoundError:
+        return True
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads process states from /proc")
+def test_the_policy_process_of_a_learner_killed_holding_a_lock_exits():
+    """The learner SIGKILLed inside `with lock:` (the supervisor restarts it): its orphaned policy process
+    must not wait for the lock forever, holding the launcher's inherited stdout and stderr open."""
+    import time
+
+    ctx = multiprocessing.get_context("spawn")
+    pids = ctx.Queue()
+    learner = ctx.Process(target=_learner_that_dies_holding_the_locks, args=(pids,))  # not a daemon: it has a child
+    learner.start()
+    try:
+        policy_pid = pids.get(timeout=90)
+        time.sleep(1.0)  # the policy process is now waiting for a lock the learner holds
+        assert not _gone(policy_pid)
+        os.kill(learner.pid, signal.SIGKILL)
+        learner.join(timeout=10)
+        deadline = time.monotonic() + 15
+        while not _gone(policy_pid) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _gone(policy_pid), "the orphaned policy process still waits for the dead learner's lock"
+    finally:
+        if learner.is_alive():
+            learner.kill()
+        try:
+            os.kill(policy_pid, signal.SIGKILL)
+        except (ProcessLookupError, NameError, UnboundLocalError):
+            pass
+
+
 @pytest.mark.parametrize("overrides, message", [
     ({"algo": "td3"}, "split_update is for SAC"),
     ({"parallel_update": True}, "choose one"),
