@@ -24,7 +24,8 @@ the launch: imports, Zenoh, the actor's spawn), SB3 stops M minutes after its la
 run's final policy has about 1% more training time behind it (7 s of 600).
 
 Results are resumable: each (label, kind, seed) is written to `<out>/<label>/<kind>-seed<k>.json`
-as it finishes and skipped when the file is there; `<out>/<label>/summary.json` holds the
+as it finishes and skipped when the file is there (the run's own folder, its snapshots and log, is
+deleted then unless `--keep-runs DIR` keeps it); `<out>/<label>/summary.json` holds the
 medians and ranges over every seed measured there with the same settings (so a screen that
 interleaves its configs, one call per seed, ends with a summary of all of them), and
 `<out>/solve.png` the curves of every label in `<out>`, against minutes and against updates. `--table` prints, from the files alone, a row per config with its
