@@ -740,7 +740,7 @@ class Learner:
         if self.cfg.max_env_steps is not None and self.env_steps >= self.cfg.max_env_steps:
             return StopReason.MAX_ENV_STEPS, f"max_env_steps {self.cfg.max_env_steps} reached"
         if self.cfg.max_seconds is not None and self.clock() - self._run_start >= self.cfg.max_seconds:
-            return StopReason.MAX_SECONDS, f"max_seconds {self.cfg.max_seconds} reached"
+            return StopReason.MAX_SECONDS, f"max_seconds {round(self.cfg.max_seconds, 1):g} reached"
         return None
 
     def reach_target(self, detail: str) -> None:

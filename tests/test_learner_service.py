@@ -366,6 +366,18 @@ def test_real_small_sac_trains_and_checkpoints(tmp_path: Path):
     np.testing.assert_allclose(again.algorithm.greedy_action(obs), algorithm.greedy_action(obs))
 
 
+def test_a_time_budget_ends_the_run_and_says_so_in_round_seconds(tmp_path: Path):
+    now = [100.0]
+    cfg = LearnerServiceConfig(max_seconds=89.99988, checkpoint_every_s=0, log_every_s=1e9)  # a launcher's start-up taken off
+    learner = Learner(FakeAlgorithm().config, cfg, FakeAlgorithm(), ReplayBuffer(100, OBS, ACT), FakeStream(), FakeWeights(),
+                      None, None, tmp_path, clock=lambda: now[0])
+    learner.start()
+    now[0] += 89.9
+    assert learner.budget_reached() is None
+    now[0] += 0.1
+    assert learner.budget_reached() == (StopReason.MAX_SECONDS, "max_seconds 90 reached")
+
+
 def test_a_step_budget_is_exact_even_with_many_frames_in_flight(tmp_path: Path):
     learner, stream, _, _ = make_learner(tmp_path, max_env_steps=50)
     for k in range(20):  # 20 frames of 16 = 320 transitions queued before the learner looks
