@@ -505,8 +505,8 @@ def updates_table(out: Path | list[Path], marks: tuple[int, ...] = UPDATE_MARKS)
 def _settings_key(record: dict[str, Any]) -> str:
     """What must match for two runs to be seeds of one config: the label, the kind, the flags, the budget and
     the settings the run resolved to (its seed aside)."""
-    resolved = json.loads(json.dumps(record.get("resolved", {})))
-    resolved.get("algo", {}).pop("seed", None)
+    resolved = dict(record.get("resolved", {}))
+    resolved["algo"] = {k: v for k, v in resolved.get("algo", {}).items() if k != "seed"}
     return json.dumps([record["label"], record["kind"], record.get("train_args"), record.get("minutes"), resolved], sort_keys=True)
 
 
@@ -525,11 +525,11 @@ def configs_table(out: Path | list[Path]) -> str:
     rows = ["| config | kind | runs | updates/s (median) | val. final, median [min-max] | val. last 3 (median) | val. best (median) "
             "| to 80% | to 90% | to 95% | cluttered final, median [min-max] |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
-    seen: dict[tuple[str, str], int] = {}
+    seen: dict[tuple[str, str], int] = {}  # settings met so far per (label, kind)
     for runs in groups.values():
         first = runs[0]
-        seen[(first["label"], first["kind"])] = seen.get((first["label"], first["kind"]), 0) + 1
-        name = first["label"] + (f" (settings {seen[(first['label'], first['kind'])]})" if seen[(first["label"], first["kind"])] > 1 else "")
+        nth = seen[(first["label"], first["kind"])] = seen.get((first["label"], first["kind"]), 0) + 1
+        name = first["label"] + (f" (settings {nth})" if nth > 1 else "")
         summary = summarise(runs)
         curves = [sorted(r["curve"], key=lambda p: p["t"]) for r in runs]
         rates = [c[-1]["updates"] / c[-1]["t"] for c in curves if c and c[-1]["t"] > 0]
