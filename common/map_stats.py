@@ -32,13 +32,17 @@ PATH_CLEARANCE = 0.25
 """Clearance of the raster the shortest paths run on (the robot's radius: a path the disc fits)."""
 
 
-def grid_distances(nav_map: NavMap, source: tuple[float, float], clearance: float) -> np.ndarray:
-    """Metres of the shortest 8-connected path from `source` to every cell of the clearance raster (inf: no path).
+def grid_graph(nav_map: NavMap, clearance: float) -> sparse.csr_matrix:
+    """The 8-connected graph of the cells with `clearance` (edge weights in metres), built once per map and clearance.
 
     Moves between neighbouring cells that both have the clearance cost one cell (straight) or
     sqrt(2) cells (diagonal); a diagonal move also needs both cells it cuts past to be clear, so
     paths do not squeeze between two blocked corners.
     """
+    key = round(clearance, 4)
+    cached = nav_map._graph_cache.get(key)
+    if cached is not None:
+        return cached
     clear = nav_map.clearance_map(clearance)
     h, w = clear.shape
     index = np.arange(h * w).reshape(h, w)
@@ -55,11 +59,38 @@ def grid_distances(nav_map: NavMap, source: tuple[float, float], clearance: floa
         weights.append(np.full(int(ok.sum()), res * (math.sqrt(2.0) if dr and dc else 1.0)))
     src, dst, wt = np.concatenate(rows), np.concatenate(cols), np.concatenate(weights)
     graph = sparse.coo_matrix((wt, (src, dst)), shape=(h * w, h * w)).tocsr()
+    nav_map._graph_cache[key] = graph
+    return graph
+
+
+def grid_distances(nav_map: NavMap, source: tuple[float, float], clearance: float) -> np.ndarray:
+    """Metres of the shortest 8-connected path from `source` to every cell of the clearance raster (inf: no path).
+
+    The paths run on `grid_graph`; a source outside the raster reaches nothing.
+    """
+    clear = nav_map.clearance_map(clearance)
+    h, w = clear.shape
     r, c = nav_map.world_to_cell(np.array([source[0]]), np.array([source[1]]))
     if not clear[r[0], c[0]]:
         return np.full((h, w), np.inf)
-    dist = csgraph.dijkstra(graph, directed=False, indices=int(index[r[0], c[0]]))
+    dist = csgraph.dijkstra(grid_graph(nav_map, clearance), directed=False, indices=int(r[0] * w + c[0]))
     return dist.reshape(h, w)
+
+
+def grid_detours(nav_map: NavMap, source: tuple[float, float], clearance: float) -> np.ndarray:
+    """Metres by which the shortest 8-connected path from `source` to each cell exceeds the unobstructed one (inf: no path).
+
+    The unobstructed 8-connected path between two cells is the octile distance (max + (sqrt(2) - 1) min
+    of the cell offsets), so a cell in the open scores 0 at any distance and the 8-connected raster's
+    overestimate of a straight line (up to 8.2 %) never counts as a detour.
+    """
+    dist = grid_distances(nav_map, source, clearance)
+    h, w = dist.shape
+    r, c = nav_map.world_to_cell(np.array([source[0]]), np.array([source[1]]))
+    dr = np.abs(np.arange(h)[:, None] - r[0]).astype(np.float64)
+    dc = np.abs(np.arange(w)[None, :] - c[0]).astype(np.float64)
+    octile = (np.maximum(dr, dc) + (math.sqrt(2.0) - 1.0) * np.minimum(dr, dc)) * nav_map.mask_resolution
+    return dist - octile
 
 
 def straight_line_clear(nav_map: NavMap, start: tuple[float, float], goals: np.ndarray, clearance: float,

@@ -71,6 +71,7 @@ class NavMap:
     _cells_cache: dict[float, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, repr=False)
     _labels_cache: dict[float, np.ndarray] = field(default_factory=dict, repr=False)
     _distance: np.ndarray | None = field(default=None, repr=False)
+    _graph_cache: dict[float, Any] = field(default_factory=dict, repr=False)  # common.map_stats.grid_graph
 
     @property
     def size(self) -> tuple[float, float]:

@@ -21,7 +21,7 @@ from zenav.common.dynamics import ramp
 from zenav.common.lidar import Capsules, cast_fan_discs, cast_rays, clean_scan, distance_to_obstacles, nearest_obstacle, sector_minima
 from zenav.common.maps import MapError, NavMap, load_map
 from zenav.common.movers import MoverSpec, Movers
-from zenav.common import procedural
+from zenav.common import map_stats, procedural
 from zenav.common.rewards import REWARD_NAMES, REWARD_TERMS, RewardConfig, RewardInputs, compute_rewards
 from zenav.common.slam import OccupancyGrids, SlamConfig
 
@@ -65,6 +65,10 @@ class EnvConfig:
     """Free space around a sampled goal, metres."""
     goal_min_distance: float = 1.0
     """Sampled goals are at least this far from the start, metres."""
+    goal_detour_share: float = 0.0
+    """Share of sampled goals drawn among those the robot must drive round an obstacle to reach (0: uniform goals, the paper's)."""
+    goal_detour_min: float = 1.0
+    """Such a goal's shortest path is at least this much longer than the unobstructed one, metres."""
     distance_scale: float = 10.0
     """Goal distance is divided by this (and clipped to 1) in the observation."""
     slam_enabled: bool = True
@@ -118,9 +122,12 @@ class EnvConfig:
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
         # ranges checked at load time, so a bad setting is named here and not by numpy or OpenCV later
-        for name in ("range_noise_std", "odometry_noise", "start_clearance", "goal_clearance", "goal_min_distance"):
+        for name in ("range_noise_std", "odometry_noise", "start_clearance", "goal_clearance", "goal_min_distance",
+                     "goal_detour_min"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.goal_detour_share <= 1.0:
+            raise ValueError(f"goal_detour_share must be in [0, 1], got {self.goal_detour_share}")
         if not 0 < self.fov_deg <= 360:
             raise ValueError(f"fov_deg must be in (0, 360], got {self.fov_deg}")
         self.slam.validate()
@@ -338,7 +345,10 @@ class NavBatch:
 
     def _sample_goals(self, starts_xy: np.ndarray, rng: np.random.Generator, nav_map: NavMap | None = None,
                       connect: float | None = None) -> np.ndarray:
-        """Goals with clearance, far enough from each start, in the start's connected free space."""
+        """Goals with clearance, far enough from each start, in the start's connected free space.
+
+        With `goal_detour_share` > 0, that share of them (drawn per goal) is redrawn among the goals
+        behind obstacles (`_detour_goal`); a start with none keeps its uniform goal."""
         cfg = self.cfg
         nav_map = self.map if nav_map is None else nav_map
         labels = nav_map.component_labels(cfg.goal_clearance if connect is None else connect)
@@ -357,10 +367,37 @@ class NavBatch:
             goals[todo[ok]] = cand[ok]
             todo = todo[~ok]
             if todo.size == 0:
-                return goals
-        raise MapError(
-            f"{nav_map.source}: cannot place goals {cfg.goal_min_distance} m from the start in reachable free space"
-        )
+                break
+        else:
+            raise MapError(
+                f"{nav_map.source}: cannot place goals {cfg.goal_min_distance} m from the start in reachable free space"
+            )
+        if cfg.goal_detour_share > 0:  # no draw at all at 0, so uniform goals stay those of earlier versions
+            for i in np.nonzero(rng.random(n) < cfg.goal_detour_share)[0]:
+                goal = self._detour_goal(starts_xy[i], rng, nav_map, cfg.goal_clearance if connect is None else connect)
+                if goal is not None:
+                    goals[i] = goal
+        return goals
+
+    def _detour_goal(self, start_xy: np.ndarray, rng: np.random.Generator, nav_map: NavMap,
+                     connect: float) -> np.ndarray | None:
+        """A goal whose shortest path from the start (on the `connect` raster) is at least `goal_detour_min` m
+        longer than the unobstructed one, uniformly over such cells (jittered inside the cell); None if there is none."""
+        cfg = self.cfg
+        detour = map_stats.grid_detours(nav_map, (float(start_xy[0]), float(start_xy[1])), connect)
+        reachable = np.isfinite(detour)  # inf: no path (a cell the robot cannot get to scores no detour)
+        reachable = np.isfinite(detour)  # inf: no path (a cell the robot cannot get to scores no detour)
+        rows, cols = np.nonzero(nav_map.clearance_map(cfg.goal_clearance) & reachable & (detour >= cfg.goal_detour_min))
+        if rows.size:
+            x, y = nav_map.cell_to_world(rows, cols)
+            far = np.hypot(x - start_xy[0], y - start_xy[1]) >= cfg.goal_min_distance
+            rows, cols = rows[far], cols[far]
+        if rows.size == 0:
+            return None
+        k = int(rng.integers(rows.size))
+        x, y = nav_map.cell_to_world(rows[k], cols[k])
+        jitter = rng.uniform(-0.25, 0.25, size=2) * nav_map.mask_resolution
+        return np.array([x + jitter[0], y + jitter[1]])
 
     def _sample_free(self, env_ids: np.ndarray, rng: np.random.Generator, clearance: float) -> np.ndarray:
         """One free point (n, 2) with the given clearance in each listed env's world."""

@@ -53,7 +53,9 @@ def _run_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _settings_flags(p: argparse.ArgumentParser) -> None:
-    """Every [algo] and [learner] key as a flag (--bf16/--no-bf16, --threads, --batch-size, --weights-every...)."""
+    """Every [algo] and [learner] key as a flag (--bf16/--no-bf16, --threads, --batch-size, --weights-every...),
+    and the [env] table's numbers and switches (--goal-detour-share, --accel-limits, --movers...)."""
+    from zenav.common.sim import EnvConfig
     from zenav.learner.config import AlgoConfig, LearnerServiceConfig
 
     add_dataclass_flags(p, AlgoConfig, "algo", skip={"algo", "profile", "device", "seed"},
@@ -62,6 +64,9 @@ def _settings_flags(p: argparse.ArgumentParser) -> None:
     # the budget is --steps / --minutes (the same settings as [learner] max_env_steps / max_seconds)
     add_dataclass_flags(p, LearnerServiceConfig, "learner", skip={"max_env_steps", "max_seconds"},
                         title="learner service settings (the [learner] table)")
+    # --map and --reward are the run's; mover_speed (a range) and the nested slam / rewards tables stay TOML-only
+    add_dataclass_flags(p, EnvConfig, "env", skip={"map", "reward", "mover_speed"},
+                        title="world settings (the [env] table's numbers and switches)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -234,7 +239,8 @@ def _run_config(args: argparse.Namespace):
     if isinstance(listen, str):
         flags["listen"] = listen
     return load_run_config(getattr(args, "config", None), algo_flags=dataclass_flags(args, "algo"),
-                           learner_flags=dataclass_flags(args, "learner"), **flags)
+                           learner_flags=dataclass_flags(args, "learner"), env_flags=dataclass_flags(args, "env"),
+                           **flags)
 
 
 def cmd_train(args: argparse.Namespace) -> int:

@@ -231,14 +231,15 @@ def validate_run_config(cfg: RunConfig) -> None:
 
 
 def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | None = None,
-                    learner_flags: dict[str, Any] | None = None, table1: bool = False, **flags: Any) -> RunConfig:
+                    learner_flags: dict[str, Any] | None = None, env_flags: dict[str, Any] | None = None,
+                    table1: bool = False, **flags: Any) -> RunConfig:
     """Defaults, then the TOML file, then the flags that were given (None = not given).
 
     `table1`: Table 1's learning rates and uniform replay for every algorithm at any profile unless the
     file or a flag names them, and no fast-SAC update ratio (the experiment grid's comparisons).
 
     `flags` are RunConfig fields (plus `device`, `bf16` and `threads`, which go to [algo]);
-    `algo_flags` and `learner_flags` are [algo] and [learner] keys from the command line.
+    `algo_flags`, `learner_flags` and `env_flags` are [algo], [learner] and [env] keys from the command line.
     """
     data: dict[str, Any] = {}
     where = str(path) if path else "flags"
@@ -284,6 +285,12 @@ def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | Non
     for key in ("algo", "profile", "seed"):
         if key in cfg.algo_overrides:
             raise ConfigError(f"{where}: [algo] {key}: set it as the run's {key} (--{key} or [run] {key})")
+    env_changes = {k: v for k, v in (env_flags or {}).items() if v is not None}
+    if env_changes:
+        for key in ("map", "reward"):
+            if key in env_changes:
+                raise ConfigError(f"flags: the env's {key} is the run's {key} (--{key})")
+        cfg.env = dataclasses.replace(cfg.env, **check_fields(EnvConfig, env_changes, "flags"))
     learner_changes = {k: v for k, v in (learner_flags or {}).items() if v is not None}
     if learner_changes:
         cfg.learner = from_dict(LearnerServiceConfig, {**dataclasses.asdict(cfg.learner), **learner_changes}, "flags")
