@@ -386,7 +386,6 @@ class NavBatch:
         cfg = self.cfg
         detour = map_stats.grid_detours(nav_map, (float(start_xy[0]), float(start_xy[1])), connect)
         reachable = np.isfinite(detour)  # inf: no path (a cell the robot cannot get to scores no detour)
-        reachable = np.isfinite(detour)  # inf: no path (a cell the robot cannot get to scores no detour)
         rows, cols = np.nonzero(nav_map.clearance_map(cfg.goal_clearance) & reachable & (detour >= cfg.goal_detour_min))
         if rows.size:
             x, y = nav_map.cell_to_world(rows, cols)

@@ -61,6 +61,8 @@ def test_success_at_updates_reads_every_run_after_the_same_training(tmp_path: Pa
     assert rows[2] == "| X | zenav | 0 | 1 | - | 30.0% | 63.3% |"  # 150 updates in 120 s; a record without a probe
     assert rows[3] == "| X | zenav | 1 | 0 | 30.0 / 10.0 | 40.0% | - |"
     assert rows[4] == "| **X**, median | zenav | 2 seeds | | | 35.0% | 63.3% (1/2) |"
+    (tmp_path / "X" / "zenav-seed1.json").unlink()
+    assert solve.updates_table(tmp_path, marks=(50, 150)).splitlines()[3].startswith("| **X**, median | zenav | 1 seed |")
 
 
 def test_the_config_table_pools_the_seeds_of_one_config_across_folders(tmp_path: Path):

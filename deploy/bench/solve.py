@@ -498,7 +498,7 @@ def updates_table(out: Path | list[Path], marks: tuple[int, ...] = UPDATE_MARKS)
             got = [v for v in column if v is not None]
             cell = f"{100 * float(np.median(got)):.1f}%" if got else "-"
             cells.append(cell if len(got) == len(column) or not got else f"{cell} ({len(got)}/{len(column)})")
-        rows.append(f"| **{label}**, median | {kind} | {len(runs)} seeds | | | " + " | ".join(cells) + " |")
+        rows.append(f"| **{label}**, median | {kind} | {len(runs)} seed{'s' if len(runs) != 1 else ''} | | | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
