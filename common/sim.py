@@ -351,7 +351,8 @@ class NavBatch:
         behind obstacles (`_detour_goal`); a start with none keeps its uniform goal."""
         cfg = self.cfg
         nav_map = self.map if nav_map is None else nav_map
-        labels = nav_map.component_labels(cfg.goal_clearance if connect is None else connect)
+        raster = cfg.goal_clearance if connect is None else connect  # the clearance reachability is judged at
+        labels = nav_map.component_labels(raster)
         n = len(starts_xy)
         goals = np.zeros((n, 2))
         todo = np.arange(n)
@@ -374,7 +375,7 @@ class NavBatch:
             )
         if cfg.goal_detour_share > 0:  # no draw at all at 0, so uniform goals stay those of earlier versions
             for i in np.nonzero(rng.random(n) < cfg.goal_detour_share)[0]:
-                goal = self._detour_goal(starts_xy[i], rng, nav_map, cfg.goal_clearance if connect is None else connect)
+                goal = self._detour_goal(starts_xy[i], rng, nav_map, raster)
                 if goal is not None:
                     goals[i] = goal
         return goals

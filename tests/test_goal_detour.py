@@ -91,7 +91,7 @@ def test_the_share_of_detour_goals_follows_the_setting(tmp_path):
     # uniform goals: a goal is 1 m behind the wall only when start and goal lie on its two sides and low enough
     assert 0.1 < uniform < 0.5
     # half the goals redrawn behind obstacles (when the start has any): 0.5 + 0.5 * uniform, give or take the
-    # starts close to the wall's end with no such goal; 400 draws, so +-0.08 is over three standard errors
+    # starts close to the wall's end with no such goal; 400 draws, so +-0.1 is about four standard errors (0.025)
     assert half == pytest.approx(0.5 + 0.5 * uniform, abs=0.1)
     assert half > uniform + 0.2
 
