@@ -43,6 +43,15 @@ def test_summary_counts_a_seed_that_never_got_there_as_after_the_budget():
     assert json.loads(json.dumps(solve._jsonable(summary)))["95"]["max_t"] is None
 
 
+def test_a_finished_run_says_when_it_reached_95_or_that_it_never_did():
+    record = {"label": "S-default", "kind": "zenav", "seed": 1,
+              "final": {"validation": {"success": 57 / 64}, "cluttered": {"success": 60 / 64}},
+              "reach": {"95": {"t": 274.2, "env_steps": 1, "updates": 1}}}
+    assert solve.run_line(record) == "S-default zenav seed 1: 95% at 274.2 s; final validation 89.1%, cluttered 93.8%"
+    record["reach"]["95"] = None  # the line once read "95% at never s"
+    assert solve.run_line(record) == "S-default zenav seed 1: 95% never reached; final validation 89.1%, cluttered 93.8%"
+
+
 def test_success_at_updates_reads_every_run_after_the_same_training(tmp_path: Path):
     curve = _curve([(30, 0.2), (60, 0.4), (90, 0.6), (120, 0.9)])  # snapshots at 0, 50, 100, 150 updates
     assert solve.success_at_updates(curve, 100) == pytest.approx((0.2 + 0.4 + 0.6) / 3)  # the last three at or before

@@ -369,9 +369,7 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
             path.write_text(json.dumps(_jsonable(record), indent=1))
             if not keep_runs:
                 shutil.rmtree(run_dir, ignore_errors=True)
-            reach = record["reach"]["95"]
-            print(f"{label} {kind} seed {seed}: 95% at {reach['t'] if reach else 'never'} s; final "
-                  + ", ".join(f"{m} {100 * record['final'][m]['success']:.1f}%" for m in FINAL_MAPS), file=sys.stderr)
+            print(run_line(record), file=sys.stderr)
     if not keep_runs and scratch is not None:
         try:
             scratch.rmdir()
@@ -467,6 +465,14 @@ def success_at_updates(curve: list[dict[str, Any]], mark: int, last: int = 3) ->
         return None
     before = [p["success"] for p in points if p["updates"] <= mark][-last:]
     return float(np.mean(before)) if before else None
+
+
+def run_line(record: dict[str, Any]) -> str:
+    """The one line a finished run prints: when it first reached 95% on validation (or that it never did) and its finals."""
+    reach = record["reach"]["95"]
+    reached = f"95% at {reach['t']} s" if reach else "95% never reached"
+    finals = ", ".join(f"{m} {100 * record['final'][m]['success']:.1f}%" for m in FINAL_MAPS)
+    return f"{record['label']} {record['kind']} seed {record['seed']}: {reached}; final {finals}"
 
 
 def updates_table(out: Path | list[Path], marks: tuple[int, ...] = UPDATE_MARKS) -> str:
