@@ -108,7 +108,7 @@ class RunConfig:
 
     def algo_config(self) -> AlgoConfig:
         overrides = dict(self.algo_overrides)
-        overrides.setdefault("bf16", bf16_is_fast(overrides.get("device", "cpu")))
+        overrides.setdefault("bf16", bf16_by_default(self.profile, overrides.get("device", "cpu")))
         return algo_config(self.algo, self.profile, seed=self.seed, **overrides)
 
     def env_config(self) -> EnvConfig:
@@ -159,6 +159,17 @@ def split_by_default(algo_overrides: dict[str, Any]) -> bool:
     if "split_update" in algo_overrides or algo_overrides.get("parallel_update"):
         return False
     return algo_overrides.get("device", "cpu") == "cpu" and usable_cores() >= 2
+
+
+def bf16_by_default(profile: str, device: str) -> bool:
+    """bf16 autocast by default at the paper profile where the hardware does bf16 natively; never at the small one.
+
+    At (128, 128) and batch 128 an update is bound by per-operator overhead, not by its matrix
+    products, so bf16 does not pay there: on an AVX512-BF16 CPU (2026-12-24, one thread, interleaved
+    windows) the small SAC's update was 1.01-1.02x faster in fp32 and its split update 1.06-1.07x,
+    while the paper profile's was 2.3x faster in bf16. `--bf16` still turns it on.
+    """
+    return profile == "paper" and bf16_is_fast(device)
 
 
 def bf16_is_fast(device: str) -> bool:

@@ -21,8 +21,9 @@ Two "levers" from Ape-X, neither in the paper, both on only for the small profil
 returns (3 there, 1 everywhere else) and `prioritized` replay (Ape-X's alpha 0.6, beta 0.4).
 
 `AlgoConfig.bf16` is off (fp32, what the paper ran); a run (zenav.deploy.runconfig.RunConfig)
-turns it on by default where the hardware does bf16 matmuls natively (AMX / AVX512-BF16 CPUs,
-CUDA), unless its [algo] table or `--bf16` says otherwise. On, it runs the hidden-layer
+at the paper profile turns it on by default where the hardware does bf16 matmuls natively (AMX /
+AVX512-BF16 CPUs, CUDA), unless its [algo] table or `--bf16` says otherwise; at the small profile
+it stays off (no faster there: `runconfig.bf16_by_default`). On, it runs the hidden-layer
 matmuls in bf16 (2-2.5x faster updates at the paper profile on AMX CPUs, see `zenav bench
 learner`) while master weights, optimiser state, output layers and losses stay fp32; on
 Pendulum-v1 SAC (3 seeds) and TD3 reached the same returns with it on as off.

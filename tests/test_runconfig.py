@@ -67,6 +67,19 @@ def test_bad_settings_are_refused_at_load_time_naming_the_field(tmp_path, text, 
         load_run_config(_toml(tmp_path, text))
 
 
+@pytest.mark.parametrize("native", [True, False], ids=["native-bf16", "no-bf16"])
+def test_bf16_is_on_by_default_only_at_the_paper_profile_on_native_hardware(monkeypatch, native):
+    from zenav.deploy import runconfig
+
+    monkeypatch.setattr(runconfig, "bf16_is_fast", lambda device: native)
+    paper = load_run_config(None, profile="paper").algo_config()
+    small = load_run_config(None).algo_config()
+    assert (paper.profile, small.profile) == ("paper", "small")
+    assert paper.bf16 is native  # 2.3x faster updates there on an AVX512-BF16 CPU
+    assert small.bf16 is False  # overhead-bound at (128, 128): bf16 was no faster
+    assert load_run_config(None, algo_flags={"bf16": True}).algo_config().bf16 is True  # the flag still wins
+
+
 def test_algo_and_learner_flags_land_in_their_tables(monkeypatch):
     from zenav.deploy import runconfig
 
