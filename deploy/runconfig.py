@@ -173,7 +173,7 @@ def bf16_by_default(profile: str, device: str) -> bool:
 
 
 def bf16_is_fast(device: str) -> bool:
-    """bf16 autocast by default only where the hardware does bf16 matmuls natively (AMX / AVX512-BF16, or CUDA).
+    """Whether the hardware does bf16 matmuls natively (AMX / AVX512-BF16, or CUDA): the paper profile's bf16 default.
 
     There it is ~2x faster at the paper profile with the same learning (fp32 master weights and
     fp32 output layers and losses); elsewhere bf16 on a CPU is slower than fp32.
