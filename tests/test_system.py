@@ -203,7 +203,9 @@ def test_supervisor_restarts_a_killed_actor(tmp_path) -> None:
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     run_dir = tmp_path / "run"
-    proc = zenav("train", "--config", str(write_config(tmp_path)), "--run", "sysfault", "--actors", "2", "--steps", "5000",
+    # 10 000 env steps: enough budget left after the new actor-0 is seen for updates to follow it (at 5 000
+    # actor-1 alone could spend the rest while actor-0 restarted, and the run ended on the status that showed it)
+    proc = zenav("train", "--config", str(write_config(tmp_path)), "--run", "sysfault", "--actors", "2", "--steps", "10000",
                  "--listen", endpoint, "--run-dir", str(run_dir), "--no-progress")
     tree = ProcessTree(proc.pid)
     probe = StatusProbe(endpoint, "sysfault")

@@ -52,8 +52,9 @@ from typing import Any
 import numpy as np
 
 THRESHOLDS = (0.80, 0.90, 0.95)
-UPDATE_MARKS = (20_000, 40_000, 60_000, 80_000, 100_000)
-"""Where `updates_table` reads each learning curve: the same training for every run, whatever the machine's speed."""
+UPDATE_MARKS = (20_000, 40_000, 60_000, 80_000, 100_000, 150_000, 200_000, 300_000)
+"""Where `updates_table` reads each learning curve: the same training for every run, whatever the machine's speed
+(the late marks for the plateau: a 10-minute run makes 100 000-300 000 updates, by the machine's phase)."""
 VALIDATION = "validation"
 FINAL_MAPS = ("validation", "cluttered")
 
