@@ -14,7 +14,7 @@ Profiles:
   `zenav experiment`).
 - ``small``: `zenav train`'s default, for quick local runs and tests: hidden (128, 128), batch 128,
   buffer 100_000, learning_starts 1_000. SAC there is the fast SAC `zenav bench solve` chose on the
-  validation map: learning rates 1e-3, prioritized replay and 3-step returns (`_PER_PROFILE_ALGO`; the run adds one
+  validation map: learning rates 1e-3, prioritized replay, 3-step returns and a 300 000-row replay (`_PER_PROFILE_ALGO`; the run adds one
   update per two env steps, zenav.deploy.runconfig). TD3 and DDPG keep Table 1's rates and uniform replay.
 
 Two "levers" from Ape-X, neither in the paper, both on only for the small profile's SAC: `n_step`
@@ -56,13 +56,21 @@ _PER_PROFILE: dict[str, dict[str, Any]] = {
 }
 # The fast default of `zenav train` (SAC at the small profile), chosen with `zenav bench solve` on the
 # validation map (docs/results/solve/): learning rates 1e-3 for actor, critic and temperature, proportional prioritized
-# replay and 3-step returns.
+# replay, 3-step returns and a 300 000-row replay (the twelfth screen).
 # Every other algorithm and profile keeps Table 1's rates and uniform replay.
 _PER_PROFILE_ALGO: dict[tuple[str, str], dict[str, Any]] = {
-    ("small", "sac"): {"actor_lr": 1e-3, "critic_lr": 1e-3, "alpha_lr": 1e-3, "prioritized": True, "n_step": 3},
+    ("small", "sac"): {"actor_lr": 1e-3, "critic_lr": 1e-3, "alpha_lr": 1e-3, "prioritized": True, "n_step": 3,
+                       "buffer_size": 300_000},
 }
 _DEFAULTS_ELSEWHERE: dict[str, Any] = {"alpha_lr": 3e-4, "prioritized": False, "n_step": 1}
 """What alpha_lr, prioritized and n_step are outside the table above (SAC's Table 1 rate; uniform replay; one-step targets)."""
+
+
+def profile_buffer_size(profile: str) -> int:
+    """The replay capacity of `profile` itself, before any algorithm's change (`zenav experiment` pins it)."""
+    if profile not in PROFILES:
+        raise ConfigError(f"unknown profile {profile!r}; valid: {', '.join(PROFILES)}")
+    return int(_PER_PROFILE[profile]["buffer_size"])
 
 
 @dataclass

@@ -105,14 +105,19 @@ def test_the_fast_sac_default_is_one_update_per_two_env_steps_and_what_is_given_
     cfg = load_run_config(None)  # `zenav train` with nothing given: SAC, small profile
     algo = cfg.algo_config()
     assert cfg.learner.samples_per_insert == 0.5 * algo.batch_size == 64.0
-    assert algo.buffer_size == 100_000 and algo.prioritized and algo.actor_lr == 1e-3 and algo.n_step == 3
-    given = load_run_config(None, algo_flags={"buffer_size": 300_000}, learner_flags={"samples_per_insert": 32.0})
-    assert given.learner.samples_per_insert == 32.0 and given.algo_config().buffer_size == 300_000
+    assert algo.buffer_size == 300_000 and algo.prioritized and algo.actor_lr == 1e-3 and algo.n_step == 3
+    given = load_run_config(None, algo_flags={"buffer_size": 50_000}, learner_flags={"samples_per_insert": 32.0})
+    assert given.learner.samples_per_insert == 32.0 and given.algo_config().buffer_size == 50_000
+    assert load_run_config(None, algo="td3").algo_config().buffer_size == 100_000  # the small profile's own
     assert load_run_config(None, algo="td3").learner.samples_per_insert is None  # TD3: one update per env step
     table1 = load_run_config(None, table1=True)  # `zenav experiment`: Table 1's SAC at the small profile
     assert table1.learner.samples_per_insert is None and table1.algo_config().actor_lr == 3e-4
     assert table1.algo_config().n_step == 1  # the grid compares one-step targets, as the paper
+    assert table1.algo_config().buffer_size == 100_000  # and the profile's own replay capacity, as its runs had
     assert load_run_config(None, profile="paper").algo_config().buffer_size == 10**6
+    assert load_run_config(None, profile="paper", table1=True).algo_config().buffer_size == 10**6
+    given_table1 = load_run_config(None, table1=True, algo_flags={"buffer_size": 200_000})
+    assert given_table1.algo_config().buffer_size == 200_000  # what the config names wins over the pin
 
 
 def test_the_fast_sac_broadcasts_weights_every_10_updates_everything_else_every_50(tmp_path):
