@@ -132,7 +132,8 @@ def test_the_table_command_refuses_a_missing_folder_and_pool_without_table(tmp_p
 
 def test_peer_gets_the_zenav_runs_network_batch_and_rates():
     settings = solve.peer_settings(["--hidden", "64,64", "--batch-size", "64"])
-    assert settings["hidden"] == [64, 64] and settings["batch_size"] == 64 and settings["buffer_size"] == 100_000
+    assert settings["hidden"] == [64, 64] and settings["batch_size"] == 64 and settings["buffer_size"] == 300_000
+    assert solve.peer_settings(["--buffer-size", "50000"])["buffer_size"] == 50_000  # SB3 gets the run's replay capacity
     assert settings["lr"] == 1e-3 and settings["target_entropy"] == -3.0 and settings["map"] == "train"
     assert settings["n_step"] == 3 and solve.peer_settings(["--n-step", "1"])["n_step"] == 1  # SB3 gets the same returns
     with pytest.raises(solve.SolveError, match="one learning rate"):
