@@ -29,7 +29,7 @@ from zenav.common.config import ConfigError, check_fields, from_dict, load_toml
 from zenav.common import procedural
 from zenav.common.maps import BUILTIN_MAPS
 from zenav.common.sim import EnvConfig
-from zenav.learner.config import WEIGHTS_EVERY, AlgoConfig, LearnerServiceConfig, algo_config, profile_buffer_size
+from zenav.learner.config import WEIGHTS_EVERY, AlgoConfig, LearnerServiceConfig, algo_config, table1_settings
 
 TABLES = ("run", "env", "algo", "learner", "actor")
 ACTOR_KEYS = ("steps_per_publish", "envs_per_actor")
@@ -39,12 +39,6 @@ DEFAULT_RUN = "zenav"
 """The default run name: two commands on one machine meet without flags."""
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where a local learner listens and actors connect when no endpoint is given."""
-TABLE1_ALGO: dict[str, dict[str, Any]] = {
-    "sac": {"actor_lr": 3e-4, "critic_lr": 3e-4, "alpha_lr": 3e-4, "prioritized": False, "n_step": 1},
-    "td3": {"prioritized": False}, "ddpg": {"prioritized": False},
-}
-"""What `table1=True` pins unless the config names it: the small profile's fast SAC back to Table 1 (and every
-algorithm's replay capacity to its profile's own: 1 000 000 at `paper`, 100 000 at `small`)."""
 FAST_SAC_UPDATES_PER_ENV_STEP = 0.5
 """`zenav train`'s default update-to-data ratio for SAC at the small profile (when [learner]
 samples_per_insert is not given): one update per two env steps, so the actor, which has cores to
@@ -247,8 +241,9 @@ def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | Non
                     table1: bool = False, **flags: Any) -> RunConfig:
     """Defaults, then the TOML file, then the flags that were given (None = not given).
 
-    `table1`: Table 1's learning rates and uniform replay for every algorithm at any profile unless the
-    file or a flag names them, and no fast-SAC update ratio (the experiment grid's comparisons).
+    `table1`: every algorithm at any profile as Table 1 has it (rates, uniform replay, one-step targets, the
+    profile's own replay capacity: `learner.config.table1_settings`) unless the file or a flag names a
+    setting, and no fast-SAC update ratio (the experiment grid's comparisons).
 
     `flags` are RunConfig fields (plus `device`, `bf16` and `threads`, which go to [algo]);
     `algo_flags`, `learner_flags` and `env_flags` are [algo], [learner] and [env] keys from the command line.
@@ -307,8 +302,7 @@ def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | Non
     if learner_changes:
         cfg.learner = from_dict(LearnerServiceConfig, {**dataclasses.asdict(cfg.learner), **learner_changes}, "flags")
     if table1:  # every algorithm as Table 1 has it, whatever the profile (`zenav experiment` compares them)
-        pins = {**TABLE1_ALGO.get(cfg.algo, {}), "buffer_size": profile_buffer_size(cfg.profile)}
-        cfg.algo_overrides = {**pins, **cfg.algo_overrides}
+        cfg.algo_overrides = {**table1_settings(cfg.algo, cfg.profile), **cfg.algo_overrides}
     elif cfg.profile == "small" and cfg.algo == "sac":
         if cfg.learner.samples_per_insert is None:
             batch = cfg.algo_config().batch_size

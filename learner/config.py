@@ -66,11 +66,16 @@ _DEFAULTS_ELSEWHERE: dict[str, Any] = {"alpha_lr": 3e-4, "prioritized": False, "
 """What alpha_lr, prioritized and n_step are outside the table above (SAC's Table 1 rate; uniform replay; one-step targets)."""
 
 
-def profile_buffer_size(profile: str) -> int:
-    """The replay capacity of `profile` itself, before any algorithm's change (`zenav experiment` pins it)."""
+def table1_settings(algo: str, profile: str) -> dict[str, Any]:
+    """Every field `_PER_PROFILE_ALGO` sets for (profile, algo), at the value it has without that table: Table 1's
+    rates, uniform replay, one-step targets and the profile's own replay capacity for the small SAC, nothing
+    elsewhere. `zenav experiment` pins them, so its grid compares the algorithms as Table 1 has them."""
+    if algo not in ALGOS:
+        raise ConfigError(f"unknown algo {algo!r}; valid: {', '.join(ALGOS)}")
     if profile not in PROFILES:
         raise ConfigError(f"unknown profile {profile!r}; valid: {', '.join(PROFILES)}")
-    return int(_PER_PROFILE[profile]["buffer_size"])
+    without = {**_DEFAULTS_ELSEWHERE, **_PER_ALGO[algo], **_PER_PROFILE[profile]}
+    return {name: without[name] for name in _PER_PROFILE_ALGO.get((profile, algo), {})}
 
 
 @dataclass

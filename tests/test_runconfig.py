@@ -120,6 +120,27 @@ def test_the_fast_sac_default_is_one_update_per_two_env_steps_and_what_is_given_
     assert given_table1.algo_config().buffer_size == 200_000  # what the config names wins over the pin
 
 
+def test_table1_undoes_every_field_of_the_fast_sac_table_and_one_it_gains_later(monkeypatch):
+    """`zenav experiment` (table1) must run each algorithm at each profile as it would be with no fast-SAC
+    table at all, so the grid keeps its committed results whatever `zenav train`'s default becomes."""
+    import zenav.learner.config as learner_config
+
+    for profile in learner_config.PROFILES:
+        for algo in learner_config.ALGOS:
+            pinned = load_run_config(None, algo=algo, profile=profile, table1=True).algo_config()
+            monkeypatch.setattr(learner_config, "_PER_PROFILE_ALGO", {})
+            without = load_run_config(None, algo=algo, profile=profile, table1=True).algo_config()
+            monkeypatch.undo()
+            assert pinned == without, (algo, profile)
+    fast = learner_config._PER_PROFILE_ALGO[("small", "sac")]
+    monkeypatch.setitem(learner_config._PER_PROFILE_ALGO, ("small", "sac"), {**fast, "batch_size": 512, "learning_starts": 9})
+    assert (load_run_config(None).algo_config().batch_size, load_run_config(None).algo_config().learning_starts) == (512, 9)
+    table1 = load_run_config(None, table1=True).algo_config()
+    assert (table1.batch_size, table1.learning_starts, table1.actor_lr, table1.buffer_size) == (128, 1000, 3e-4, 100_000)
+    with pytest.raises(ConfigError, match="unknown algo 'ppo'"):
+        learner_config.table1_settings("ppo", "small")
+
+
 def test_the_fast_sac_broadcasts_weights_every_10_updates_everything_else_every_50(tmp_path):
     assert load_run_config(None).learner.weights_every == 10  # `zenav train` with nothing given
     assert load_run_config(None, learner_flags={"weights_every": 50}).learner.weights_every == 50  # given: it wins
