@@ -100,6 +100,11 @@ class RunConfig:
     learner: LearnerServiceConfig = field(default_factory=LearnerServiceConfig)
     steps_per_publish: int = 4
     """Env steps per transitions frame of each actor."""
+    restart_backoff_s: float = 0.5
+    """`zenav train`'s supervisor: seconds before a dead child's first restart, doubled for each further
+    restart of it within a minute (at most 10 s)."""
+    max_restarts: int = 5
+    """`zenav train`'s supervisor: restarts of one child within a minute that fail the run as crash-looping."""
 
     def algo_config(self) -> AlgoConfig:
         overrides = dict(self.algo_overrides)
@@ -223,6 +228,10 @@ def validate_run_config(cfg: RunConfig) -> None:
             raise ConfigError(f"stop_at_success must be in (0, 1] (a success rate), got {cfg.stop_at_success}")
         if cfg.eval_every_steps == 0:
             raise ConfigError("stop_at_success needs greedy evaluations: set eval_every_steps > 0 (--eval-every)")
+    if cfg.max_restarts < 0:
+        raise ConfigError(f"max_restarts must be >= 0, got {cfg.max_restarts}")
+    if not 0.0 <= cfg.restart_backoff_s <= 60.0:
+        raise ConfigError(f"restart_backoff_s must be in [0, 60] seconds, got {cfg.restart_backoff_s}")
     if cfg.steps is not None and cfg.steps < 1:
         raise ConfigError(f"steps must be >= 1, got {cfg.steps}")
     if cfg.minutes is not None and not cfg.minutes > 0:

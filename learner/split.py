@@ -39,6 +39,8 @@ import torch
 import torch.multiprocessing as torch_mp
 from torch import nn
 
+from zenav.common.fastexit import exit_process
+
 _PUBLISHED, _DIVERGED, _CONSUMED = 0, 1, 2
 """Counters the policy process keeps in shared memory: policy steps published, steps refused as
 divergent, batches taken from the ring."""
@@ -167,8 +169,8 @@ def _policy_main(cfg: Any, obs_dim: int, act_dim: int, shared: _Shared, conn: An
             if conn.poll():
                 kind, payload = conn.recv()
                 payload = _from_bytes(payload)
-                if kind == "stop":
-                    return
+                if kind == "stop":  # the learner waits for this exit: no second of torch's module teardown
+                    exit_process(0)
                 if kind == "load":  # batches handed over before the load belong to the state it replaces
                     drain(apply=False)
                     load_policy_state(sac, sac.generator, payload)

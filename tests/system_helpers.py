@@ -23,6 +23,7 @@ SMALL_TOML = """\
 profile = "small"
 eval_every_steps = 0
 envs_per_actor = 4
+restart_backoff_s = 0.05  # a dead child comes back after 0.05, 0.1, 0.2... s (0.5, 1, 2... by default)
 
 [algo]
 threads = 1

@@ -224,6 +224,18 @@ def test_an_actor_process_never_imports_torch():
     assert result.stdout.strip() == "False"
 
 
+def test_zenav_trains_supervisor_and_the_children_it_spawns_load_without_torch():
+    """A spawned actor unpickles its target from the supervisor's module, so that module (and the CLI, the
+    spawn's main module) must not import torch: it cost every actor start, and every restart, seconds."""
+    import subprocess
+    import sys
+
+    code = "import sys, zenav.deploy.cli, zenav.deploy.roles.supervisor\nprint('torch' in sys.modules)\n"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "False"
+
+
 def test_a_policy_without_weights_says_so():
     with pytest.raises(RuntimeError, match="no weights"):
         Policy("sac", OBS_DIM, ACT_DIM, HIDDEN, 0.1).act(observations(), "greedy", np.random.default_rng(0))

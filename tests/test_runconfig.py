@@ -60,11 +60,24 @@ def test_learner_budget_keys_are_the_run_budget(tmp_path):
     ("env = 5\n", "env must be a table"),
     ("[actor]\nspeed = 3\n", r"\[actor\] unknown setting"),
     ("[run]\neval_episodes = 0\n", "eval_episodes must be >= 1"),
+    ("[run]\nmax_restarts = -1\n", "max_restarts must be >= 0"),
+    ("[run]\nrestart_backoff_s = -0.1\n", r"restart_backoff_s must be in \[0, 60\]"),
     ("[algo]\nhidden = [64, \"x\"]\n", r"hidden\[1\]: expected int"),
 ])
 def test_bad_settings_are_refused_at_load_time_naming_the_field(tmp_path, text, message):
     with pytest.raises(ConfigError, match=message):
         load_run_config(_toml(tmp_path, text))
+
+
+def test_the_run_sets_the_supervisors_restart_policy(tmp_path):
+    from zenav.deploy.roles.supervisor import RestartPolicy, Supervisor
+
+    default = Supervisor(load_run_config(None), tmp_path / "a").policy
+    assert default == RestartPolicy()  # five restarts a minute, 0.5 s to the first
+    cfg = load_run_config(_toml(tmp_path, "[run]\nmax_restarts = 1\nrestart_backoff_s = 0.05\n"))
+    assert (cfg.max_restarts, cfg.restart_backoff_s) == (1, 0.05)
+    policy = Supervisor(cfg, tmp_path / "b").policy
+    assert (policy.max_restarts, policy.backoff_s, policy.max_backoff_s) == (1, 0.05, RestartPolicy().max_backoff_s)
 
 
 @pytest.mark.parametrize("native", [True, False], ids=["native-bf16", "no-bf16"])

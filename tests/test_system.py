@@ -391,6 +391,7 @@ def test_restart_policy_backs_off_and_calls_a_crash_loop() -> None:
         child.restart_at = None
     assert delays == [0.5, 1.0, 1.5]  # doubling, capped
     assert not child.schedule_restart(policy, 3.0)  # the fourth exit within a minute: crash-looping
+    assert child.restarts == 3 and child.restart_at is None  # the refused one is no restart
     spaced = _Child("actor-1", Path("/nonexistent.log"), lambda restarts: None)
     assert all(spaced.schedule_restart(policy, 100.0 * k) for k in range(10))  # exits far apart never are
 
@@ -438,7 +439,8 @@ def test_a_crash_looping_actor_fails_the_run_with_its_error(tmp_path) -> None:
     world = tmp_path / "vanishing.yaml"  # valid when the run's settings are checked, gone when the actors load it
     world.write_text((Path(maps_init).parent / "empty.yaml").read_text())
     config = write_config(tmp_path)
-    config.write_text(config.read_text().replace('[run]\n', f'[run]\nmap = "{world}"\n'))
+    # two restarts within a minute are allowed, the third exit fails the run (five, 0.5-8 s apart, by default)
+    config.write_text(config.read_text().replace('[run]\n', f'[run]\nmap = "{world}"\nmax_restarts = 2\n'))
     run_dir = tmp_path / "run"
     proc = zenav("train", "--config", str(config), "--two-core", "--run", "sysloop2", "--minutes", "10",
                  "--listen", f"tcp/127.0.0.1:{free_port()}", "--run-dir", str(run_dir), "--no-progress")
@@ -454,4 +456,7 @@ def test_a_crash_looping_actor_fails_the_run_with_its_error(tmp_path) -> None:
     final = read_json(run_dir / "final_status.json")
     assert "actor-0 crash-looped" in final["failure"] and "vanishing.yaml" in final["failure"], final["failure"]
     assert "the run failed: actor-0 crash-looped" in out
+    actor_log = (run_dir / "logs" / "actor-0.log").read_text()
+    assert actor_log.count("actor-0: waiting for a learner") == 3, actor_log  # the first start and max_restarts more
+    assert final["actor_restarts"] == {"actor-0": 2}, final["actor_restarts"]
     assert tree.survivors() == []

@@ -10,16 +10,18 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from zenav.actors.actor import ActorConfig
 from zenav.actors.greedy_eval import GreedyEvaluator
 from zenav.common.types import ACT_DIM, OBS_DIM, CreditPublisher, TransitionStream, WeightPublisher
 from zenav.deploy.runconfig import RunConfig
-from zenav.learner.algorithms import Algorithm, flush_denormals, make_algorithm
 from zenav.learner.metrics_log import MetricsLogger
 from zenav.learner.replay import make_replay
-from zenav.learner.service import Learner
+
+if TYPE_CHECKING:  # torch's modules, imported where a learner is built: the supervisor and the actors never load torch
+    from zenav.learner.algorithms import Algorithm
+    from zenav.learner.service import Learner
 
 
 def prepare_torch(threads: int, learner_device: str | None = None) -> None:
@@ -27,6 +29,8 @@ def prepare_torch(threads: int, learner_device: str | None = None) -> None:
     inter-op thread (0: torch's default), and for a learner on the CPU, denormals flushed (Adam's
     state decays into them and slows updates ~1.6x; the intra-op threads inherit the flag)."""
     import torch
+
+    from zenav.learner.algorithms import flush_denormals
 
     if learner_device == "cpu":
         flush_denormals()
@@ -55,6 +59,9 @@ class LearnerParts:
 def build_learner(cfg: RunConfig, run_dir: Path, stream: TransitionStream, weights: WeightPublisher,
                   credits: CreditPublisher) -> LearnerParts:
     """The learner of a run: its algorithm, replay buffer, budget, metrics and evaluator."""
+    from zenav.learner.algorithms import make_algorithm
+    from zenav.learner.service import Learner
+
     algo_cfg = cfg.algo_config()
     max_steps, max_seconds = cfg.budget()
     service_cfg = dataclasses.replace(cfg.learner, max_env_steps=max_steps, max_seconds=max_seconds)

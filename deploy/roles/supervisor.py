@@ -20,15 +20,16 @@ import logging
 import multiprocessing as mp
 import os
 import signal
-import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from multiprocessing.connection import wait as wait_for_exits
 from pathlib import Path
 from typing import Any
 
+from zenav.common.fastexit import exit_process
 from zenav.deploy.roles.build import actor_config
 from zenav.deploy.roles.processes import ActorProcessConfig, LearnerProcessConfig, ZenohEndpoints, actor_main, learner_main
 from zenav.deploy.roles.progress import TrainProgress
@@ -70,10 +71,11 @@ def two_core_settings(cfg: RunConfig) -> RunConfig:
 def _exit(code: int) -> None:
     """Leave a child with `code`. Its main has stopped and cleaned up, so a stop signal that arrives now (the
     supervisor's SIGTERM racing a Ctrl-C the child already obeyed) is ignored: during interpreter shutdown Python
-    restores the default handlers, and the signal would otherwise turn a clean exit into death by SIGTERM."""
+    restores the default handlers, and the signal would otherwise turn a clean exit into death by SIGTERM. The
+    exit skips the module teardown (`common/fastexit.py`: about a second in a learner, which has imported torch)."""
     for sig in STOP_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
-    sys.exit(code)
+    exit_process(code)
 
 
 def _learner_process(pcfg: LearnerProcessConfig) -> None:
@@ -125,13 +127,13 @@ class _Child:
         return self.proc is not None and not self.proc.is_alive() and self.restart_at is None
 
     def schedule_restart(self, policy: RestartPolicy, now: float) -> bool:
-        """Plan the next start after a backoff; False when it is crash-looping."""
-        self.restarts += 1
+        """Plan the next start after a backoff; False when it is crash-looping (`restarts` counts only the restarts granted)."""
         self.recent.append(now)
         while self.recent and now - self.recent[0] > policy.window_s:
             self.recent.popleft()
         if len(self.recent) > policy.max_restarts:
             return False
+        self.restarts += 1
         self.restart_at = now + min(policy.max_backoff_s, policy.backoff_s * 2 ** (len(self.recent) - 1))
         return True
 
@@ -146,7 +148,7 @@ class Supervisor:
         self.run_dir = run_dir
         self.zenoh_config = zenoh_config
         self.progress = progress
-        self.policy = policy or RestartPolicy()
+        self.policy = policy or RestartPolicy(max_restarts=cfg.max_restarts, backoff_s=cfg.restart_backoff_s)
         self.interrupted = False
         """A signal (Ctrl-C, SIGTERM) stopped the run, not the end of the budget."""
         self.failure: str | None = None
@@ -241,7 +243,13 @@ class Supervisor:
                         if got:
                             status = got
                             bar.update(status)
-                    time.sleep(0.5)
+                    # half a second, or less: a child's exit (its process sentinel) ends the wait at once
+                    alive = [c.proc.sentinel for c in (self.learner, *self.actors.values())
+                             if c.proc is not None and c.proc.is_alive()]
+                    if alive:
+                        wait_for_exits(alive, timeout=0.5)
+                    else:
+                        time.sleep(0.5)
         finally:
             self._shutdown()
             for sig, handler in previous.items():
