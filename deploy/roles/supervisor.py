@@ -89,10 +89,10 @@ def _actor_process(pcfg: ActorProcessConfig) -> None:
 
 @dataclass
 class RestartPolicy:
-    max_restarts: int = 5
-    """Restarts of one child within `window_s` that mean it is crash-looping (the run fails)."""
+    max_restarts: int = RunConfig.max_restarts
+    """Restarts of one child within `window_s` that mean it is crash-looping (the run fails); `[run] max_restarts`."""
     window_s: float = 60.0
-    backoff_s: float = 0.5
+    backoff_s: float = RunConfig.restart_backoff_s
     """Wait before the first restart; doubled for each further restart inside the window."""
     max_backoff_s: float = 10.0
 
