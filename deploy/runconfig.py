@@ -29,6 +29,8 @@ from zenav.common.config import ConfigError, check_fields, from_dict, load_toml
 from zenav.common import procedural
 from zenav.common.maps import BUILTIN_MAPS
 from zenav.common.sim import EnvConfig
+from zenav.common.symmetry import check_mirror_symmetric
+from zenav.common.types import ACT_DIM, OBS_DIM
 from zenav.learner.config import WEIGHTS_EVERY, AlgoConfig, LearnerServiceConfig, algo_config, table1_settings
 
 TABLES = ("run", "env", "algo", "learner", "actor")
@@ -236,13 +238,18 @@ def validate_run_config(cfg: RunConfig) -> None:
         raise ConfigError(f"steps must be >= 1, got {cfg.steps}")
     if cfg.minutes is not None and not cfg.minutes > 0:
         raise ConfigError(f"minutes must be > 0, got {cfg.minutes}")
-    cfg.algo_config()  # algo, profile, device and every [algo] value, with their own messages
+    algo = cfg.algo_config()  # algo, profile, device and every [algo] value, with their own messages
     try:
         cfg.env_config().validate()
     except ConfigError:
         raise
     except ValueError as err:
         raise ConfigError(f"[env] {err}") from None
+    if algo.mirror:
+        try:
+            check_mirror_symmetric(cfg.env_config(), OBS_DIM, ACT_DIM)
+        except ValueError as err:
+            raise ConfigError(f"[algo] {err}") from None
 
 
 def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | None = None,

@@ -48,6 +48,7 @@ import torch
 from zenav.common.config import ConfigError, from_dict
 from zenav.common.policy_file import POLICY_KEY, policy_entry
 from zenav.common.sim import EnvConfig, observation_bounds
+from zenav.common.symmetry import mirror_alternate_rows
 from zenav.common.types import (OUTCOMES, CreditPublisher, EpisodeSummary, SenderRestart, StopReason, TransitionBatch, TransitionStream,
                           WeightPublisher, WeightsMessage)
 from zenav.learner.algorithms import BadBatchError, DivergenceError
@@ -128,6 +129,7 @@ class Learner:
             )
         self.limiter = self._new_limiter()
         self.n_step = int(getattr(algo_cfg, "n_step", 1))
+        self.mirror = bool(getattr(algo_cfg, "mirror", False))
         if self.n_step > 1 and getattr(replay, "gamma", None) is None:
             raise ValueError(f"n_step {self.n_step} needs a replay buffer with a discount column "
                              "(zenav.learner.replay.make_replay, or ReplayBuffer(..., gamma=...))")
@@ -446,6 +448,8 @@ class Learner:
             if self.cfg.max_updates is not None and self.updates >= self.cfg.max_updates:
                 break
             sample = self.replay.sample(self.batch_size)
+            if self.mirror:  # every second row as its mirror-image twin (common/symmetry.py)
+                sample = mirror_alternate_rows(sample)
             self.limiter.record_update()  # the samples were drawn, whatever the update makes of them
             done += 1
             try:
