@@ -1,7 +1,7 @@
 """The task's left-right mirror symmetry, for replay augmentation (`AlgoConfig.mirror`).
 
-Reflect a world in the robot's heading axis and every transition in it has an exact twin in the
-mirror-image world:
+Reflect a world in the robot's heading axis and every transition in it has a twin in the
+mirror-image world, exact but for the map grid's rounding (below):
 
 - the lidar's beams lie symmetrically about the heading (`numpy.linspace(-fov/2, fov/2, B)`), and
   sector k holds beams [k m, (k + 1) m), so the twin's sector k is this sector num_sectors - 1 - k:
@@ -10,7 +10,10 @@ mirror-image world:
 - the action (v, w) becomes (v, -w);
 - the reward is the same: every term reads v, |w|, |w - w_prev|, the closest laser reading, goal
   distances or the cells newly seen, each unchanged by a reflection (`common/rewards.py`); so are
-  the termination and the discount.
+  the termination and the discount. One part holds only to the map grid's rounding: the cells newly
+  seen (the dense reward's map term, the SLAM reward) are counted on a grid whose cells the mirror
+  does not map onto cells exactly (coordinates truncated to cells, polygon fill's edge rule), so the
+  twin's count can differ by a few cells; `tests/test_symmetry.py` bounds it on a whole episode.
 
 Mirrored rows are therefore transitions of worlds the robot has not seen, which is what it must
 generalise to anyway (Lin et al. 2020, "Invariant Transform Experience Replay", use the same kind

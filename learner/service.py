@@ -48,7 +48,7 @@ import torch
 from zenav.common.config import ConfigError, from_dict
 from zenav.common.policy_file import POLICY_KEY, policy_entry
 from zenav.common.sim import EnvConfig, observation_bounds
-from zenav.common.symmetry import mirror_alternate_rows
+from zenav.common.symmetry import check_mirror_symmetric, mirror_alternate_rows
 from zenav.common.types import (OUTCOMES, CreditPublisher, EpisodeSummary, SenderRestart, StopReason, TransitionBatch, TransitionStream,
                           WeightPublisher, WeightsMessage)
 from zenav.learner.algorithms import BadBatchError, DivergenceError
@@ -197,6 +197,8 @@ class Learner:
         self.refused_sender_rows = 0
         self._obs_low, self._obs_high = self._observation_bounds()
         self.max_abs_reward = self._reward_bound()
+        if self.mirror and (env := self._env_config()) is not None:
+            check_mirror_symmetric(env, self.replay.obs_dim, self.replay.act_dim)  # ValueError: twins would be wrong
         self.diverged_updates = 0
         """Updates skipped for a non-finite loss."""
         self.rollbacks = 0

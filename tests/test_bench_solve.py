@@ -75,16 +75,17 @@ def test_success_at_updates_reads_every_run_after_the_same_training(tmp_path: Pa
 
 
 def test_the_config_table_pools_the_seeds_of_one_config_across_folders(tmp_path: Path):
-    def record(seed, points, cluttered, lr=1e-3, label="X"):
+    def record(seed, points, cluttered, lr=1e-3, label="X", **algo):
         curve = _curve(points)  # updates 0, 50, 100...: the last point's updates over its t is the rate
         return {"label": label, "kind": "zenav", "seed": seed, "minutes": 10.0, "train_args": [],
-                "resolved": {"algo": {"seed": seed, "actor_lr": lr}}, "curve": curve,
+                "resolved": {"algo": {"seed": seed, "actor_lr": lr, **algo}}, "curve": curve,
                 "reach": {f"{int(100 * th)}": solve.first_reach(curve, th) for th in solve.THRESHOLDS},
                 "final": {"validation": {"success": curve[-1]["success"]}, "cluttered": {"success": cluttered}}}
 
     screens = {"A": [record(0, [(30, 0.5), (60, 0.8), (90, 0.96), (120, 0.9)], 0.875)],
                "B": [record(1, [(30, 0.25), (60, 0.5), (90, 0.75), (100, 0.75)], 0.75),
-                     record(2, [(30, 0.5), (60, 0.9), (90, 0.95), (150, 1.0)], 1.0),
+                     # a setting the earlier records did not have yet, at its declared default: pooled
+                     record(2, [(30, 0.5), (60, 0.9), (90, 0.95), (150, 1.0)], 1.0, mirror=False),
                      record(3, [(30, 0.5)], 0.5, lr=3e-4)]}  # the same label, other settings: not pooled
     for folder, runs in screens.items():
         (tmp_path / folder / "X").mkdir(parents=True)
@@ -98,6 +99,13 @@ def test_the_config_table_pools_the_seeds_of_one_config_across_folders(tmp_path:
     assert rows[2] == ("| X | zenav | 3 | 1 | 90.0% [75.0-100.0] | 88.7% | 96.0% | 60 s (2/3) | 90 s (2/3) | 90 s (2/3) "
                        "| 87.5% [75.0-100.0] |")
     assert rows[3].startswith("| X (settings 2) | zenav | 1 | 0 | 50.0% [50.0-50.0] | 50.0% | 50.0% | never (0/1) |")
+    # that setting away from its default is another config
+    screens["B"][1]["resolved"]["algo"]["mirror"] = True
+    (tmp_path / "B" / "X" / "zenav-seed2.json").write_text(json.dumps(screens["B"][1]))
+    apart = solve.configs_table([tmp_path / "A", tmp_path / "B"]).splitlines()
+    assert len(apart) == 5 and apart[2].startswith("| X | zenav | 2 |")
+    screens["B"][1]["resolved"]["algo"]["mirror"] = False
+    (tmp_path / "B" / "X" / "zenav-seed2.json").write_text(json.dumps(screens["B"][1]))
     # one folder alone: its own seeds only; one of two never got there, so the median is beyond the budget
     alone = solve.configs_table(tmp_path / "B").splitlines()
     assert alone[2].startswith("| X | zenav | 2 | 1 | 87.5% [75.0-100.0] |")

@@ -4,6 +4,7 @@ of a task that is not symmetric."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ import pytest
 from zenav.common.config import ConfigError
 from zenav.common.env import make_config
 from zenav.common.maps import map_from_dict
-from zenav.common.sim import NavBatch
+from zenav.common.sim import EnvConfig, NavBatch
 from zenav.common.symmetry import check_mirror_symmetric, mirror_actions, mirror_alternate_rows, mirror_observations
 from zenav.common.types import ACT_DIM, OBS_DIM, ReplaySample, TransitionBatch
 from zenav.deploy.runconfig import load_run_config
@@ -59,6 +60,7 @@ def test_an_episode_and_its_twin_in_the_mirrored_world_match_step_for_step():
     np.testing.assert_allclose(there.observations(), mirror_observations(here.observations()), atol=1e-5)
     rng = np.random.default_rng(7)
     steps = 0
+    map_here = map_there = 0.0
     for _ in range(120):
         action = np.clip(rng.normal([0.4, 0.0], [0.5, 0.8], (1, 2)), -1, 1).astype(np.float32)
         reward_here, data_here = here.step(action, np.random.default_rng(0))
@@ -67,13 +69,18 @@ def test_an_episode_and_its_twin_in_the_mirrored_world_match_step_for_step():
         np.testing.assert_allclose(there.observations(), mirror_observations(here.observations()), atol=1e-4)
         for term in ("r_goal", "r_collision", "r_vel", "r_safety", "r_dist", "r_smooth"):
             np.testing.assert_allclose(data_there[term], data_here[term], atol=1e-6, err_msg=term)
-        np.testing.assert_allclose(data_there["r_map"], data_here["r_map"], atol=0.05)
-        np.testing.assert_allclose(reward_there, reward_here, atol=0.05)
+        # the cells newly seen, counted on a grid the mirror does not map onto itself: per step within
+        # 0.01 (measured: at most 0.007 where a step's term is up to 0.18), over the episode within 1%
+        np.testing.assert_allclose(data_there["r_map"], data_here["r_map"], atol=0.01)
+        np.testing.assert_allclose(reward_there, reward_here, atol=0.01)
+        map_here += float(data_here["r_map"][0])
+        map_there += float(data_there["r_map"][0])
         assert bool(data_there["reached"][0]) == bool(data_here["reached"][0])
         assert bool(data_there["collided"][0]) == bool(data_here["collided"][0])
         if data_here["reached"][0] or data_here["collided"][0]:
             break
     assert steps >= 10  # the robots drove, whatever ended the episode
+    assert map_here > 1.0 and abs(map_there - map_here) <= 0.01 * map_here  # the map term was paid, and alike
     assert not np.allclose(here.observations()[:, :21], there.observations()[:, :21])  # the room is not symmetric
 
 
@@ -129,6 +136,24 @@ def test_the_learner_mirrors_the_batches_it_trains_on(tmp_path: Path):
         np.testing.assert_array_equal(mirrored.next_obs[1::2], mirror_observations(plain.next_obs[1::2]))
         np.testing.assert_array_equal(mirrored.actions[1::2, 1], -plain.actions[1::2, 1])
         np.testing.assert_array_equal(mirrored.rewards, plain.rewards)
+
+
+def test_a_learner_given_an_asymmetric_env_refuses_to_mirror(tmp_path: Path):
+    """From Python (no run config check in between) the learner itself refuses the two together."""
+    from learner_fakes import Publisher, Stream  # noqa: PLC0415
+
+    cfg = algo_config("sac", "small", hidden=(8, 8), batch_size=16, buffer_size=128, mirror=True)
+    for offset, refused in ((10.0, True), (0.0, False)):
+        run_config = {"env": dataclasses.asdict(EnvConfig(lidar_angle_offset_deg=offset))}
+        def build() -> Learner:
+            return Learner(cfg, LearnerServiceConfig(min_replay_size=32, checkpoint_every_s=0), make_algorithm(cfg),
+                           make_replay(cfg, OBS_DIM, ACT_DIM), Stream([]), Publisher(), None, None,
+                           tmp_path / str(offset), run_config=run_config)
+        if refused:
+            with pytest.raises(ValueError, match="lidar is mounted at 10.0 degrees"):
+                build()
+        else:
+            assert build().mirror
 
 
 def test_a_run_that_is_not_symmetric_is_refused_with_a_clear_error():

@@ -509,11 +509,24 @@ def updates_table(out: Path | list[Path], marks: tuple[int, ...] = UPDATE_MARKS)
     return "\n".join(rows)
 
 
+def _declared_defaults() -> dict[str, Any]:
+    """AlgoConfig's fields that declare a value of their own (not None, which a profile fills), as JSON has them."""
+    import dataclasses
+
+    from zenav.learner.config import AlgoConfig
+
+    return {f.name: json.loads(json.dumps(f.default)) for f in dataclasses.fields(AlgoConfig)
+            if f.default is not dataclasses.MISSING and f.default is not None}
+
+
 def _settings_key(record: dict[str, Any]) -> str:
     """What must match for two runs to be seeds of one config: the label, the kind, the flags, the budget and
-    the settings the run resolved to (its seed aside)."""
+    the settings the run resolved to (its seed aside). A setting at its declared default is left out, so a
+    record from before a setting existed (which ran as its default does) pools with one that lists it."""
     resolved = dict(record.get("resolved", {}))
-    resolved["algo"] = {k: v for k, v in resolved.get("algo", {}).items() if k != "seed"}
+    defaults = _declared_defaults()
+    resolved["algo"] = {k: v for k, v in resolved.get("algo", {}).items()
+                        if k != "seed" and not (k in defaults and v == defaults[k])}
     return json.dumps([record["label"], record["kind"], record.get("train_args"), record.get("minutes"), resolved], sort_keys=True)
 
 
