@@ -156,7 +156,8 @@ class AlgoConfig:
     """Replay augmentation by the task's left-right mirror symmetry: every second row of each sampled
     batch is replaced by its mirror-image twin (sectors reversed, bearing, w and the action's w
     negated; the reward, ending and discount the same), a transition of the mirrored world (exact but
-    for the map grid's rounding of the cells newly seen; `common/symmetry.py`). Off by default (the paper has none); any algorithm. The env must be
+    for the map grid's rounding of the cells newly seen; `common/symmetry.py`). Off by default (the
+    paper has none, and the sixteenth screen turned it down); any algorithm. The env must be
     symmetric: a lidar mounted at an angle is refused."""
     critic_layer_norm: bool = False
     """Layer norm (per-critic gain and shift) after each hidden layer of the critics, before the ReLU.
