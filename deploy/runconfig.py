@@ -239,15 +239,16 @@ def validate_run_config(cfg: RunConfig) -> None:
     if cfg.minutes is not None and not cfg.minutes > 0:
         raise ConfigError(f"minutes must be > 0, got {cfg.minutes}")
     algo = cfg.algo_config()  # algo, profile, device and every [algo] value, with their own messages
+    env = cfg.env_config()
     try:
-        cfg.env_config().validate()
+        env.validate()
     except ConfigError:
         raise
     except ValueError as err:
         raise ConfigError(f"[env] {err}") from None
     if algo.mirror:
         try:
-            check_mirror_symmetric(cfg.env_config(), OBS_DIM, ACT_DIM)
+            check_mirror_symmetric(env, OBS_DIM, ACT_DIM)
         except ValueError as err:
             raise ConfigError(f"[algo] {err}") from None
 

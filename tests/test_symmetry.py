@@ -38,7 +38,7 @@ def test_a_hand_built_row_mirrors_as_the_layout_says():
 
 
 def _room(sign: float) -> dict:
-    """A 10 x 8 m room with a thin wall stub, a box and a pillar; sign -1 is its image in y = 0."""
+    """A 10 x 8 m room with a short thin wall, a box and a pillar; sign -1 gives its mirror image in y = 0."""
     def p(x: float, y: float) -> list[float]:
         return [x, sign * y]
     return {"zenav_map": 1, "name": "room" if sign > 0 else "room-mirrored", "bounds": [-5.0, -4.0, 5.0, 4.0],

@@ -36,6 +36,7 @@ updates (`updates_table`), which the machine's speed does not move.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -509,6 +510,7 @@ def updates_table(out: Path | list[Path], marks: tuple[int, ...] = UPDATE_MARKS)
     return "\n".join(rows)
 
 
+@functools.cache
 def _declared_defaults() -> dict[str, Any]:
     """AlgoConfig's fields that declare a value of their own (not None, which a profile fills), as JSON has them."""
     import dataclasses
