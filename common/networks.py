@@ -136,10 +136,11 @@ class FusedCritic(nn.Module):
                 h = torch.relu(torch.addcmul(shift, nn.functional.layer_norm(h, h.shape[-1:]), gain))
             elif i < last:
                 h = torch.relu(torch.baddbmm(bias, h, weight))
-            else:  # the Q output in fp32 (see full_precision)
+            else:  # the Q output in fp32, as a multiply and a sum over the last hidden layer
+                # (a batched matmul with one output column ran ~7x slower than the same FLOPs: 45 us)
                 with torch.autocast(h.device.type, enabled=False):
-                    h = torch.baddbmm(bias, h.float(), weight)
-        return h.squeeze(-1)
+                    h = (h.float() * weight.transpose(1, 2)).sum(-1) + bias.squeeze(-1)
+        return h
 
 
 def build_actor(algo: str, obs_dim: int, act_dim: int, hidden: Sequence[int]) -> GaussianActor | DeterministicActor:

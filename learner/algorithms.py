@@ -17,7 +17,9 @@ Speed levers (measured by `learner/bench_learner.py`): the twin critics are one 
 network (`common.networks.FusedCritic`); Adam is the fused kernel; each network runs once per
 input per step; actor losses backpropagate into the actor's parameters only (`backward(inputs=)`)
 rather than computing critic weight gradients that would be thrown away; optional bf16 autocast
-for matmuls with fp32 master weights and fp32 losses; gradients are freed with set_to_none.
+for matmuls with fp32 master weights and fp32 losses; gradients are freed with set_to_none; with
+`AlgoConfig.compile`, each loss computation (`_critic_graph`, `_actor_graph`: pure functions of
+their tensors, the update's random draws made before them) runs as a `torch.compile`d graph.
 
 Every random draw of an update (SAC's samples, TD3's smoothing noise) comes from the
 algorithm's own torch.Generator, seeded from `AlgoConfig.seed` and saved in `state_dict`, so a
@@ -29,8 +31,9 @@ from __future__ import annotations
 import concurrent.futures
 import copy
 import dataclasses
+import logging
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from contextlib import AbstractContextManager
 from typing import Any
 
@@ -38,11 +41,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from zenav.common.networks import DeterministicActor, FusedCritic, GaussianActor, build_actor, build_critic
+from zenav.common.networks import DeterministicActor, FusedCritic, GaussianActor, build_actor, build_critic, squash
 from zenav.common.types import ACT_DIM, OBS_DIM, ReplaySample, WeightsMessage
 from zenav.learner.config import AlgoConfig
 from zenav.learner.split import PolicyStep, load_policy_state, policy_state
 
+
+log = logging.getLogger("zenav.learner")
 
 _CORE_FIELDS = ("obs", "actions", "rewards", "next_obs", "terminations")
 """The ReplaySample fields every batch has (the others are None unless n-step or prioritized replay is on)."""
@@ -81,6 +86,34 @@ def flush_denormals() -> None:
     before its first torch operation; `Algorithm` also calls it, which covers the calling thread.
     """
     torch.set_flush_denormal(True)
+
+
+class _Graph:
+    """`fn` as a `torch.compile`d graph (`enabled`), else `fn` itself.
+
+    `fn` must be a pure function of its arguments (no random draws, no optimiser steps), so that
+    when compiling fails (no C++ compiler, an unsupported operator) the same call can be made again
+    eagerly: it is, with one warning, and `fn` stays eager from then on. An error of the computation
+    itself is raised again by that eager call, as it would have been without compiling."""
+
+    def __init__(self, fn: Callable[..., Any], enabled: bool, name: str) -> None:
+        self.fn = fn
+        self.name = name
+        self.compiled: Callable[..., Any] | None = None
+        if enabled:
+            import torch._inductor.config as inductor_config
+            inductor_config.compile_threads = 1  # compile in this process: no worker pool to outlive it
+            self.compiled = torch.compile(fn, dynamic=False)
+
+    def __call__(self, *args: Any) -> Any:
+        if self.compiled is not None:
+            try:
+                return self.compiled(*args)
+            except Exception as err:  # noqa: BLE001 - any failure to compile: the eager call below decides
+                log.warning("torch.compile of %s failed, running it eagerly from now on: %s: %s",
+                            self.name, type(err).__name__, str(err).splitlines()[0] if str(err) else "")
+                self.compiled = None
+        return self.fn(*args)
 
 
 def _resolve_device(name: str) -> torch.device:
@@ -178,14 +211,24 @@ class Algorithm:
 
     @staticmethod
     def _critic_loss(qf_a_values: torch.Tensor, next_q_value: torch.Tensor,
-                     weights: torch.Tensor | None) -> tuple[torch.Tensor, np.ndarray | None]:
-        """The summed per-critic MSE (importance-weighted per row under prioritized replay) and, there,
-        the new priorities |TD error| (mean over the critics)."""
+                     weights: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """The summed per-critic MSE (importance-weighted per row under prioritized replay), the Q-values
+        (detached, for the metrics) and, under prioritized replay, the new priorities |TD error| (mean
+        over the critics, (B,))."""
         td = qf_a_values - next_q_value  # (n_critics, B)
         if weights is None:
-            return td.pow(2).mean(dim=1).sum(), None  # qf1_loss + qf2_loss
-        priorities = td.detach().abs().mean(dim=0).cpu().numpy()
-        return (td.pow(2) * weights).mean(dim=1).sum(), priorities
+            return td.pow(2).mean(dim=1).sum(), qf_a_values.detach(), None  # qf1_loss + qf2_loss
+        return (td.pow(2) * weights).mean(dim=1).sum(), qf_a_values.detach(), td.detach().abs().mean(dim=0)
+
+    @staticmethod
+    def _critic_metrics(name: str, loss: torch.Tensor, qf_a_values: torch.Tensor,
+                        td_errors: torch.Tensor | None) -> dict[str, Any]:
+        """critic_loss (checked finite), q_mean and, under prioritized replay, td_errors as numpy."""
+        metrics: dict[str, Any] = {"critic_loss": _check_finite(f"{name} critic loss", loss.item()),
+                                   "q_mean": qf_a_values.mean().item()}
+        if td_errors is not None:
+            metrics["td_errors"] = td_errors.cpu().numpy()
+        return metrics
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list[torch.Tensor]) -> None:
         """Backpropagate `loss` into `params` only and take one optimiser step."""
@@ -323,6 +366,8 @@ class SAC(Algorithm):
         super().__init__(cfg, obs_dim, act_dim)
         self.log_alpha = torch.tensor(math.log(cfg.initial_alpha), device=self.device, requires_grad=True)
         self.alpha_optimizer = make_optimizer([self.log_alpha], cfg.alpha_lr)
+        self._critic_graph = _Graph(self._critic_losses, cfg.compile, "SAC's critic loss")
+        self._actor_graph = _Graph(self._actor_losses, cfg.compile, "SAC's actor loss")
         self._worker: concurrent.futures.ThreadPoolExecutor | None = None
         self._policy: PolicyStep | None = None
         if cfg.parallel_update or cfg.split_update:
@@ -404,31 +449,36 @@ class SAC(Algorithm):
                      weights: torch.Tensor | None, alpha: torch.Tensor) -> dict[str, Any]:
         """The critics' step: soft Bellman residual (eq. 15) against the min of the twin targets, the next
         actions drawn from `actor` with the algorithm's generator."""
+        # the draw `actor.sample` makes, made here so that the loss below is a pure function
+        noise = torch.randn((obs.shape[0], self.act_dim), generator=self.generator, device=self.device)
+        qf_loss, qf_a_values, td_errors = self._critic_graph(actor, obs, actions, rewards, next_obs, terminations,
+                                                             discounts, weights, alpha, noise)
+        metrics = self._critic_metrics("SAC", qf_loss, qf_a_values, td_errors)
+        self._step(self.qf_optimizer, qf_loss, list(self.qf.parameters()))
+        self.num_updates += 1
+        return metrics
+
+    def _critic_losses(self, actor: nn.Module, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor,
+                       next_obs: torch.Tensor, terminations: torch.Tensor, discounts: torch.Tensor | None,
+                       weights: torch.Tensor | None, alpha: torch.Tensor,
+                       noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """`_critic_loss` of the critics against their soft target, the next actions `actor`'s squashed
+        samples with standard normal `noise` (B, act_dim)."""
         with torch.no_grad(), self._autocast():
-            next_state_actions, next_state_log_pi = actor.sample(next_obs, self.generator)
+            next_state_actions, next_state_log_pi = squash(*actor(next_obs), noise)
             qf_next_target = self.qf_target(next_obs, next_state_actions).float()  # (2, B): qf1_target, qf2_target
             min_qf_next_target = qf_next_target.min(dim=0).values - alpha * next_state_log_pi
             next_q_value = self._target(rewards, terminations, discounts, min_qf_next_target)
         with self._autocast():
             qf_a_values = self.qf(obs, actions).float()  # (2, B): qf1_a_values, qf2_a_values
-        qf_loss, td_errors = self._critic_loss(qf_a_values, next_q_value, weights)
-        critic_loss = _check_finite("SAC critic loss", qf_loss.item())
-        self._step(self.qf_optimizer, qf_loss, list(self.qf.parameters()))
-        self.num_updates += 1
-        metrics: dict[str, Any] = {"critic_loss": critic_loss, "q_mean": qf_a_values.mean().item()}
-        if td_errors is not None:
-            metrics["td_errors"] = td_errors
-        return metrics
+        return self._critic_loss(qf_a_values, next_q_value, weights)
 
     def _actor_step(self, qf: nn.Module, generator: torch.Generator, obs: torch.Tensor,
                     alpha: torch.Tensor) -> dict[str, Any]:
         """The actor's step, maximising min Q - alpha * log pi (eq. 16) under the critics `qf`, then the
         temperature's: alpha falls while the entropy -log pi is above the target, rises below it."""
-        with self._autocast():
-            pi, log_pi = self.actor.sample(obs, generator)
-            qf_pi = qf(obs, pi).float()
-        min_qf_pi = qf_pi.min(dim=0).values
-        actor_loss = (alpha * log_pi - min_qf_pi).mean()
+        noise = torch.randn((obs.shape[0], self.act_dim), generator=generator, device=self.device)  # actor.sample's draw
+        actor_loss, log_pi = self._actor_graph(qf, obs, alpha, noise)
         actor_loss_value = _check_finite("SAC actor loss", actor_loss.item())
         self._step(self.actor_optimizer, actor_loss, list(self.actor.parameters()))
         self._actor_stepped()
@@ -438,6 +488,16 @@ class SAC(Algorithm):
         self._step(self.alpha_optimizer, alpha_loss, [self.log_alpha])
         return {"actor_loss": actor_loss_value, "alpha": self.log_alpha.exp().item(), "alpha_loss": alpha_loss_value,
                 "entropy": -log_pi.mean().item()}
+
+    def _actor_losses(self, qf: nn.Module, obs: torch.Tensor, alpha: torch.Tensor,
+                      noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The actor loss alpha * log pi - min Q under the critics `qf`, the actions squashed samples with
+        standard normal `noise`, and log pi (B,)."""
+        with self._autocast():
+            pi, log_pi = squash(*self.actor(obs), noise)
+            qf_pi = qf(obs, pi).float()
+        min_qf_pi = qf_pi.min(dim=0).values
+        return (alpha * log_pi - min_qf_pi).mean(), log_pi
 
     def _optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {**super()._optimizers(), "alpha_optimizer": self.alpha_optimizer}
@@ -475,6 +535,8 @@ class TD3(Algorithm):
     def __init__(self, cfg: AlgoConfig, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM) -> None:
         super().__init__(cfg, obs_dim, act_dim)
         self.actor_target = _frozen_copy(self.actor)
+        self._critic_graph = _Graph(self._critic_losses, cfg.compile, f"{self.name.upper()}'s critic loss")
+        self._actor_graph = _Graph(self._actor_loss, cfg.compile, f"{self.name.upper()}'s actor loss")
 
     def update(self, batch: ReplaySample) -> dict[str, Any]:
         cfg = self.config
@@ -483,8 +545,30 @@ class TD3(Algorithm):
         scale = self._anneal_rates()
 
         # critics: clipped double-Q target (eq. 12-13) with smoothed target actions
+        noise = torch.randn(actions.shape, generator=self.generator, device=self.device)
+        qf_loss, qf_a_values, td_errors = self._critic_graph(obs, actions, rewards, next_obs, terminations, discounts,
+                                                             weights, noise)
+        metrics = {**self._critic_metrics(self.name.upper(), qf_loss, qf_a_values, td_errors), **self._scale_metric(scale)}
+        self._step(self.qf_optimizer, qf_loss, list(self.qf.parameters()))
+        self.num_updates += 1
+
+        # delayed actor (eq. 11: maximise Q1(s, pi(s))) and target updates
+        if self.num_updates % cfg.policy_delay == 0:
+            actor_loss = self._actor_graph(obs)
+            metrics["actor_loss"] = _check_finite(f"{self.name.upper()} actor loss", actor_loss.item())
+            self._step(self.actor_optimizer, actor_loss, list(self.actor.parameters()))
+            self._actor_stepped()
+            polyak_update(self.actor_target.parameters(), self.actor.parameters(), cfg.tau)
+            polyak_update(self.qf_target.parameters(), self.qf.parameters(), cfg.tau)
+        return metrics
+
+    def _critic_losses(self, obs: torch.Tensor, actions: torch.Tensor, rewards: torch.Tensor, next_obs: torch.Tensor,
+                       terminations: torch.Tensor, discounts: torch.Tensor | None, weights: torch.Tensor | None,
+                       noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """`_critic_loss` against the clipped double-Q target, the target actions smoothed by standard
+        normal `noise` (B, act_dim) scaled by policy_noise and clipped to noise_clip."""
+        cfg = self.config
         with torch.no_grad(), self._autocast():
-            noise = torch.randn(actions.shape, generator=self.generator, device=self.device)
             clipped_noise = (noise * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
             next_state_actions = (self.actor_target(next_obs).float() + clipped_noise).clamp(-1.0, 1.0)
             qf_next_target = self.qf_target(next_obs, next_state_actions).float()  # (n, B): qf1_target, qf2_target
@@ -492,25 +576,12 @@ class TD3(Algorithm):
             next_q_value = self._target(rewards, terminations, discounts, min_qf_next_target)
         with self._autocast():
             qf_a_values = self.qf(obs, actions).float()  # (n, B): qf1_a_values, qf2_a_values
-        qf_loss, td_errors = self._critic_loss(qf_a_values, next_q_value, weights)
-        critic_loss = _check_finite(f"{self.name.upper()} critic loss", qf_loss.item())
-        self._step(self.qf_optimizer, qf_loss, list(self.qf.parameters()))
-        self.num_updates += 1
-        metrics: dict[str, Any] = {"critic_loss": critic_loss, "q_mean": qf_a_values.mean().item(),
-                                   **self._scale_metric(scale)}
-        if td_errors is not None:
-            metrics["td_errors"] = td_errors
+        return self._critic_loss(qf_a_values, next_q_value, weights)
 
-        # delayed actor (eq. 11: maximise Q1(s, pi(s))) and target updates
-        if self.num_updates % cfg.policy_delay == 0:
-            with self._autocast():
-                actor_loss = -self.qf(obs, self.actor(obs), first_only=True).float().mean()
-            metrics["actor_loss"] = _check_finite(f"{self.name.upper()} actor loss", actor_loss.item())
-            self._step(self.actor_optimizer, actor_loss, list(self.actor.parameters()))
-            self._actor_stepped()
-            polyak_update(self.actor_target.parameters(), self.actor.parameters(), cfg.tau)
-            polyak_update(self.qf_target.parameters(), self.qf.parameters(), cfg.tau)
-        return metrics
+    def _actor_loss(self, obs: torch.Tensor) -> torch.Tensor:
+        """-Q1(s, pi(s)), the gradient reaching the actor only."""
+        with self._autocast():
+            return -self.qf(obs, self.actor(obs), first_only=True).float().mean()
 
     def _modules(self) -> dict[str, nn.Module]:
         return {**super()._modules(), "actor_target": self.actor_target}

@@ -29,7 +29,7 @@ from zenav.learner.replay import ReplayBuffer
 FORMAT_VERSION = 1
 LATEST = "latest.pt"
 """The file name a learner keeps its last good checkpoint under, inside its run directory."""
-RUNTIME_ONLY = ("device", "threads", "bf16", "split_update")
+RUNTIME_ONLY = ("device", "threads", "bf16", "split_update", "compile")
 """AlgoConfig fields that may differ on resume: they change where and how fast, not what is learned
 (split_update's policy step lags the critics' by a step or a few; its default follows the machine's cores,
 and its states load into a learner of either kind)."""

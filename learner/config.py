@@ -183,6 +183,12 @@ class AlgoConfig:
     each (`learner/split.py`). Not bit-reproducible: the lag depends on timing."""
     bf16: bool = False
     """Run matmuls under bf16 autocast (fp32 master weights, fp32 losses); ~2-4x faster on AMX CPUs (AMX / AVX512-BF16 CPUs and CUDA do bf16 natively)."""
+    compile: bool = False
+    """Run each update's loss computations (SAC's and TD3/DDPG's critic targets and losses, and their
+    actor losses; forward and backward) as `torch.compile`d graphs: the same arithmetic with the small
+    profile's per-operator overhead fused away. The first update of each process compiles (tens of
+    seconds on two cores; later runs on the machine reuse inductor's cache); a machine where compiling
+    fails (no C++ compiler) logs a warning and goes on eager. Numerically the same up to float rounding."""
     device: str = "cpu"
     """Torch device of the learner: "cpu" or "cuda" (an error if CUDA is not available)."""
     seed: int = 0
