@@ -196,6 +196,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--world", action="store_true", help="sim: also time dynamics + 4 movers and procedural worlds")
     p.add_argument("--checkpoint", metavar="PATH", help="learner: also time this trained latest.pt with denormal "
                    "flushing off and on")
+    p.add_argument("--profile", choices=["paper", "small"], action="append", dest="profiles",
+                   help="learner: the network and batch sizes to time (repeatable; default paper, Table 1's; small is "
+                        "zenav train's)")
     p.add_argument("--seeds", default="0,1,2", help="solve: comma-separated training seeds (default 0,1,2)")
     p.add_argument("--train-args", default="", metavar="'FLAGS'",
                    help="solve: the `zenav train` flags of the config to time, as one argument with '=' (--train-args='--n-step 3'); default: none, i.e. the defaults")
@@ -499,7 +502,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         run_policy(json_out=args.json, **({"seconds": args.seconds} if args.seconds else {}))
     elif args.what == "learner":
         from zenav.deploy.bench.learner import run as run_learner
-        run_learner(json_out=args.json, checkpoint=args.checkpoint, **({"seconds": args.seconds} if args.seconds else {}))
+        run_learner(json_out=args.json, checkpoint=args.checkpoint, **({"seconds": args.seconds} if args.seconds else {}),
+                    **({"profiles": tuple(args.profiles)} if args.profiles else {}))
     elif args.what == "transport":
         from zenav.deploy.bench.transport import run as run_transport
         run_transport(json_out=args.json)

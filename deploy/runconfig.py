@@ -163,6 +163,16 @@ def split_by_default(algo_overrides: dict[str, Any]) -> bool:
     return algo_overrides.get("device", "cpu") == "cpu" and usable_cores() >= 2
 
 
+def compile_by_default(algo_overrides: dict[str, Any]) -> bool:
+    """Whether `zenav train`'s small SAC runs its update's loss computations as compiled graphs
+    (`AlgoConfig.compile`): where the config leaves it open, on the CPU, beside no parallel update.
+    It made more updates per second and passed the seventeenth screen and its confirmation seeds
+    (docs/results/solve/screen-compile-10min/). A machine where compiling fails goes on eagerly."""
+    if "compile" in algo_overrides or algo_overrides.get("parallel_update"):
+        return False
+    return algo_overrides.get("device", "cpu") == "cpu"
+
+
 def bf16_by_default(profile: str, device: str) -> bool:
     """bf16 autocast by default at the paper profile where the hardware does bf16 natively; never at the small one.
 
@@ -326,6 +336,8 @@ def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | Non
             cfg.learner = dataclasses.replace(cfg.learner, samples_per_insert=FAST_SAC_UPDATES_PER_ENV_STEP * batch)
         if split_by_default(cfg.algo_overrides):
             cfg.algo_overrides = {**cfg.algo_overrides, "split_update": True}
+        if compile_by_default(cfg.algo_overrides):
+            cfg.algo_overrides = {**cfg.algo_overrides, "compile": True}
         if cfg.learner.weights_every is None:
             cfg.learner = dataclasses.replace(cfg.learner, weights_every=FAST_SAC_WEIGHTS_EVERY)
     if cfg.learner.weights_every is None:  # everything else: the service's default, written out for config.json

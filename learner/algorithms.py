@@ -13,7 +13,7 @@ replay (`prioritized`), where it carries importance weights that weight each row
 error in the critic loss, and `update` returns the rows' new |TD error| as "td_errors". A sample
 without those fields takes exactly the one-step, unweighted path of before.
 
-Speed levers (measured by `learner/bench_learner.py`): the twin critics are one fused batched
+Speed levers (measured by `zenav bench learner`): the twin critics are one fused batched
 network (`common.networks.FusedCritic`); Adam is the fused kernel; each network runs once per
 input per step; actor losses backpropagate into the actor's parameters only (`backward(inputs=)`)
 rather than computing critic weight gradients that would be thrown away; optional bf16 autocast
@@ -579,7 +579,7 @@ class TD3(Algorithm):
         return self._critic_loss(qf_a_values, next_q_value, weights)
 
     def _actor_loss(self, obs: torch.Tensor) -> torch.Tensor:
-        """-Q1(s, pi(s)), the gradient reaching the actor only."""
+        """-Q1(s, pi(s)), which the step backpropagates into the actor only."""
         with self._autocast():
             return -self.qf(obs, self.actor(obs), first_only=True).float().mean()
 

@@ -230,6 +230,9 @@ class AlgoConfig:
         if self.split_update and self.parallel_update:
             raise ConfigError("split_update and parallel_update are two ways to run SAC's policy step beside its "
                               "critics' step (a process or a thread); choose one")
+        if self.compile and self.parallel_update:  # two threads would trace and compile the graphs at once
+            raise ConfigError("compile runs the update's losses as compiled graphs in one thread; parallel_update's "
+                              "second thread is not supported with it (split_update, a process, is)")
         if self.split_update and self.device != "cpu":
             raise ConfigError(f"split_update shares CPU memory between two processes; it runs on device 'cpu', not "
                               f"{self.device!r}")

@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Iterator
 
 import pytest
+
+# `zenav train`'s small SAC compiles its update graphs by default (AlgoConfig.compile): seconds per
+# process that the suite's many short trainings (and the processes they spawn, which inherit this)
+# would each spend. PyTorch's own switch makes torch.compile run eagerly everywhere in the suite;
+# tests/test_compile.py turns compiling back on for the compiled update's own tests.
+os.environ.setdefault("TORCH_COMPILE_DISABLE", "1")
 
 
 @pytest.fixture(autouse=True)

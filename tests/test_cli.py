@@ -67,9 +67,9 @@ def test_every_algo_and_learner_key_is_a_flag(monkeypatch):
 
     monkeypatch.setattr(runconfig, "usable_cores", lambda: 1)  # no split update added (tests/test_split.py)
     args = build_parser().parse_args(["train", "--no-bf16", "--threads", "3", "--batch-size", "64", "--hidden", "64,32",
-                                      "--weights-every", "9", "--save-replay", "--max-updates", "500"])
+                                      "--weights-every", "9", "--save-replay", "--max-updates", "500", "--no-compile"])
     cfg = _run_config(args)
-    assert cfg.algo_overrides == {"bf16": False, "threads": 3, "batch_size": 64, "hidden": (64, 32)}
+    assert cfg.algo_overrides == {"bf16": False, "threads": 3, "batch_size": 64, "hidden": (64, 32), "compile": False}
     algo = cfg.algo_config()
     assert (algo.bf16, algo.threads, algo.batch_size, algo.hidden) == (False, 3, 64, (64, 32))
     assert (cfg.learner.weights_every, cfg.learner.save_replay, cfg.learner.max_updates) == (9, True, 500)

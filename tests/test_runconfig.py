@@ -99,7 +99,7 @@ def test_algo_and_learner_flags_land_in_their_tables(monkeypatch):
     monkeypatch.setattr(runconfig, "usable_cores", lambda: 1)  # no split update added (tests/test_split.py)
     cfg = load_run_config(None, threads=2, algo_flags={"bf16": False, "batch_size": 64},
                           learner_flags={"weights_every": 7})
-    assert cfg.algo_overrides == {"threads": 2, "bf16": False, "batch_size": 64}
+    assert cfg.algo_overrides == {"threads": 2, "bf16": False, "batch_size": 64, "compile": True}  # + the default
     assert cfg.algo_config().bf16 is False and cfg.algo_config().threads == 2
     assert cfg.learner.weights_every == 7
     with pytest.raises(ConfigError, match="max_updates must be at least 1"):
@@ -186,8 +186,20 @@ def test_every_shipped_config_loads_and_the_worlds_config_is_the_experiments(tmp
                                  profile="small", algo="sac", reward="dense", steps=160_000, table1=True,  # as `zenav experiment` loads it
                                  map="procedural:scattered+scattered+rooms+rooms+aisles+narrow")
     assert worlds.map == experiment.map and worlds.budget() == experiment.budget()
-    # the same learning settings; `zenav train` adds the split update where there are two cores, which
-    # zenav experiment leaves off (a runtime-only setting: learner/checkpoint.py RUNTIME_ONLY)
-    assert dataclasses.replace(worlds.algo_config(), split_update=False) == experiment.algo_config()
+    # the same learning settings; `zenav train` adds the split update where there are two cores and the
+    # compiled update graphs, which zenav experiment leaves off (runtime-only settings: learner/checkpoint.py
+    # RUNTIME_ONLY)
+    assert dataclasses.replace(worlds.algo_config(), split_update=False, compile=False) == experiment.algo_config()
     assert worlds.learner == experiment.learner and worlds.env == experiment.env
     assert worlds.algo_config().critic_layer_norm and worlds.algo_config().buffer_size == 300_000
+
+
+def test_the_fast_sac_compiles_its_update_graphs_on_the_cpu_and_what_is_given_wins(tmp_path):
+    assert load_run_config(None).algo_config().compile  # `zenav train` with nothing given
+    assert not load_run_config(None, algo_flags={"compile": False}).algo_config().compile  # --no-compile
+    (tmp_path / "c.toml").write_text("[algo]\ncompile = false\n")
+    assert not load_run_config(tmp_path / "c.toml").algo_config().compile
+    assert not load_run_config(None, algo_flags={"parallel_update": True}).algo_config().compile  # refused together
+    assert not load_run_config(None, algo="td3").algo_config().compile
+    assert not load_run_config(None, profile="paper").algo_config().compile
+    assert not load_run_config(None, table1=True).algo_config().compile  # `zenav experiment`'s grid, as before

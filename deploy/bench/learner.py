@@ -237,9 +237,11 @@ def _bench_levers(profile: str, seconds: float) -> list[dict[str, Any]]:
 
 def _bench_parallel(profile: str, seconds: float) -> list[dict[str, Any]]:
     """SAC's update with the actor's branch in a second thread (`parallel_update`) and in a process of its
-    own (`split_update`) against the sequential update, one torch thread each, on batches with n-step
-    discounts and importance weights as `zenav train`'s small SAC samples them; the ratios are the levers'."""
-    modes = {"sequential": {}, "parallel": {"parallel_update": True}, "split": {"split_update": True}}
+    own (`split_update`) against the sequential update, each also with compiled loss graphs (`compile`;
+    compiled in the warm-up), one torch thread each, on batches with n-step discounts and importance
+    weights as `zenav train`'s small SAC samples them; the ratios are the levers'."""
+    modes = {"sequential": {}, "parallel": {"parallel_update": True}, "split": {"split_update": True},
+             "sequential_compiled": {"compile": True}, "split_compiled": {"split_update": True, "compile": True}}
     runners = [({"impl": "lever", "lever": f"sac_update_{mode}", "profile": profile, "bf16": False},
                 _ours("sac", profile, False, weighted=True, **overrides)) for mode, overrides in modes.items()]
     try:
