@@ -188,7 +188,9 @@ class AlgoConfig:
     actor losses; forward and backward) as `torch.compile`d graphs: the same arithmetic with the small
     profile's per-operator overhead fused away. The first update of each process compiles (tens of
     seconds on two cores; later runs on the machine reuse inductor's cache); a machine where compiling
-    fails (no C++ compiler) logs a warning and goes on eager. Numerically the same up to float rounding."""
+    fails (no C++ compiler) logs a warning and goes on eager. Numerically the same up to float rounding.
+    Off here (the library's API, `zenav experiment`); `zenav train`'s small SAC turns it on on the CPU
+    (`deploy.runconfig.compile_by_default`; the seventeenth screen, docs/results/solve/screen-compile-10min/)."""
     device: str = "cpu"
     """Torch device of the learner: "cpu" or "cuda" (an error if CUDA is not available)."""
     seed: int = 0

@@ -22,8 +22,12 @@ def compiling():
     """The suite runs torch.compile eagerly (TORCH_COMPILE_DISABLE, tests/conftest.py); these tests compile."""
     import torch._dynamo
 
+    # an earlier in-process run of the default (compile on) under the switch left dynamo's verdict
+    # "skip" on the loss functions' code; reset forgets it, so these compile for real
+    torch._dynamo.reset()
     with torch._dynamo.config.patch(disable=False):
         yield
+    torch._dynamo.reset()
 
 
 def compiled_graphs() -> int:
