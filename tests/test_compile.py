@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from zenav.learner.algorithms import make_algorithm
-from test_algorithms import make_batch, params, same, small
+from test_algorithms import make_batch, one_thread, params, same, small  # noqa: F401 (one_thread: autouse, one torch thread)
 
 
 @pytest.fixture(autouse=True)
@@ -35,14 +35,6 @@ def compiled_graphs() -> int:
     from torch._dynamo.utils import counters
 
     return counters["stats"]["unique_graphs"]
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def weighted_batch(seed: int):
