@@ -26,10 +26,11 @@ def rows(n: int, seed: int = 0, first: float = 0.0) -> TransitionBatch:
                            np.zeros(n, bool), np.zeros(n, bool))
 
 
+@pytest.mark.parametrize("top", [None, 0, 2])  # None: the default (above the depth of these trees: one cumsum of the leaves)
 @pytest.mark.parametrize("capacity", [1, 2, 7, 8, 100])
-def test_sum_tree_against_brute_force(capacity: int) -> None:
+def test_sum_tree_against_brute_force(capacity: int, top: int | None) -> None:
     rng = np.random.default_rng(capacity)
-    tree, values = SumTree(capacity), np.zeros(capacity)
+    tree, values = SumTree(capacity, top=top), np.zeros(capacity)
     for _ in range(30):  # small and large (full-rebuild) changes, with repeated indices
         idx = rng.integers(0, capacity, size=int(rng.integers(1, 2 * capacity + 1)))
         new = rng.random(idx.size) * 10
@@ -37,12 +38,42 @@ def test_sum_tree_against_brute_force(capacity: int) -> None:
         values[idx] = new  # numpy keeps the last of a repeated index, as the tree's leaves do
         np.testing.assert_allclose(tree.values(np.arange(capacity)), values)
         np.testing.assert_allclose(tree.total, values.sum(), rtol=1e-12)
-        for level in range(tree.depth):  # every inner node is the sum of its children
+        for level in range(tree.top, tree.depth):  # every kept inner node is the sum of its children
             lo, hi = 1 << level, 2 << level
             np.testing.assert_allclose(tree.tree[lo:hi], tree.tree[2 * lo:2 * hi:2] + tree.tree[2 * lo + 1:2 * hi:2])
         mass = rng.random(200) * values.sum()
         want = np.searchsorted(np.cumsum(values), mass, side="right")  # first leaf whose prefix sum exceeds mass
         np.testing.assert_array_equal(tree.find(mass), want)
+
+
+def test_sum_tree_top_level_keeps_the_search_exact() -> None:
+    """A tree of 2^16 leaves kept to level 12 finds the same leaves as one kept to its root for masses
+    drawn at random, and at most a neighbour where a mass falls exactly on a leaf's prefix sum."""
+    rng = np.random.default_rng(7)
+    capacity = 50_000
+    values = rng.random(capacity) ** 3
+    values[rng.integers(0, capacity, 500)] = 0.0  # empty leaves are never found
+    kept, rooted = SumTree(capacity), SumTree(capacity, top=0)
+    assert (kept.top, rooted.top, kept.depth) == (12, 0, 16)
+    for tree in (kept, rooted):
+        tree.set(np.arange(capacity), values)  # a full rebuild
+        tree.set(np.arange(0, capacity, 7), values[::7] * 2)  # a partial change, level by level
+    values[::7] *= 2
+    np.testing.assert_allclose(kept.total, values.sum(), rtol=1e-12)
+    mass = rng.random(5000) * values.sum()
+    found = kept.find(mass)
+    np.testing.assert_array_equal(found, rooted.find(mass))
+    assert (values[found] > 0).all()
+    # a mass exactly on a leaf's prefix sum: the two kinds of sum round differently there, so the leaf found
+    # may be a neighbour, but always a nonempty one whose span holds the mass to rounding
+    starts = np.concatenate([[0.0], np.cumsum(values)])
+    leaf = np.flatnonzero(values)[1:-1:37]
+    found = kept.find(starts[leaf])
+    slack = 1e-12 * values.sum()
+    assert (values[found] > 0).all()
+    assert ((starts[found] <= starts[leaf] + slack) & (starts[leaf] <= starts[found + 1] + slack)).all()
+    with pytest.raises(ValueError, match="top level"):
+        SumTree(8, top=-1)
 
 
 def test_sampling_frequencies_follow_priorities() -> None:

@@ -5,7 +5,8 @@ thread count and with bf16 autocast off and on, it times `Algorithm.update` on p
 numpy batches: a warm-up, then several timed windows, reporting the median window's rate.
 
 Also, when available:
-- replay buffer insert and sample rates (`learner.replay.ReplayBuffer`, written separately);
+- replay buffer insert and sample rates (`learner.replay.ReplayBuffer`, written separately), and prioritized
+  replay's sample plus priority write-back with its sum tree kept to level 12 and to its root;
 - Stable-Baselines3's SAC / TD3 / DDPG `train()` at the same sizes on a prefilled buffer, side by
   side, with the ratio ours / SB3 measured in the same run (SB3 is not a project dependency:
   `pip install stable-baselines3` to get these rows; its time includes its own buffer sampling,
@@ -195,7 +196,43 @@ def _bench_replay(seconds: float) -> list[dict[str, Any]]:
     sample_rate, _ = _rate(sample, seconds / 2)
     return [{"impl": "replay", "op": "insert", "chunk": insert_size, "transitions_per_s": insert_rate},
             {"impl": "replay", "op": "sample", "batch_size": sample_size, "samples_per_s": sample_rate,
-             "transitions_per_s": sample_rate * sample_size}]
+             "transitions_per_s": sample_rate * sample_size}, *_bench_prioritized(seconds / 2)]
+
+
+def _bench_prioritized(seconds: float) -> list[dict[str, Any]]:
+    """Prioritized replay as `zenav train`'s small SAC uses it (300 000 rows, all filled, batches of 128): one
+    sample plus one priority write-back per call, its sum tree kept to level 12 (the default) against one
+    kept to its root, interleaved."""
+    from zenav.learner.replay import PrioritizedReplayBuffer, SumTree  # noqa: PLC0415
+
+    capacity, batch_size, rng = 300_000, 128, np.random.default_rng(0)
+    rows = TransitionBatch(
+        obs=rng.uniform(-1, 1, (capacity, OBS_DIM)).astype(np.float32),
+        actions=rng.uniform(-1, 1, (capacity, ACT_DIM)).astype(np.float32),
+        rewards=rng.normal(0, 1, capacity).astype(np.float32),
+        next_obs=rng.uniform(-1, 1, (capacity, OBS_DIM)).astype(np.float32),
+        terminations=np.zeros(capacity, bool), truncations=np.zeros(capacity, bool),
+        discounts=np.full(capacity, 0.97, np.float32))
+    errors = rng.exponential(1.0, capacity)
+    steps, records = [], []
+    for top in (SumTree.TOP, 0):
+        buffer = PrioritizedReplayBuffer(capacity, OBS_DIM, ACT_DIM, seed=0, gamma=0.99)
+        buffer.tree = SumTree(capacity, top=top)
+        buffer.add(rows)
+        buffer.update_priorities(np.arange(capacity), errors)
+
+        def step(buffer: PrioritizedReplayBuffer = buffer) -> int:
+            sample = buffer.sample(batch_size)
+            buffer.update_priorities(sample.indices, errors[:batch_size])
+            return 1
+
+        steps.append(step)
+        records.append({"impl": "replay", "op": f"prioritized_sample_and_update_top{top}", "batch_size": batch_size,
+                        "capacity": capacity, "tree_top": top})
+    for record, windows in zip(records, _interleaved_rates(steps, seconds)):
+        record["samples_per_s"] = statistics.median(windows)
+        record["transitions_per_s"] = record["samples_per_s"] * batch_size
+    return records
 
 
 def _bench_levers(profile: str, seconds: float) -> list[dict[str, Any]]:
@@ -392,7 +429,7 @@ def _print_table(records: list[dict[str, Any]], notes: list[str]) -> None:
             levers.add_row(label, r["profile"], str(r["threads"]), "on" if r["bf16"] else "off", f"{r['per_s']:.1f}")
         console.print(levers)
     for r in (r for r in records if r["impl"] == "replay"):
-        detail = f"{r['samples_per_s']:.0f} batches of {r['batch_size']}/s, " if r["op"] == "sample" else f"chunks of {r['chunk']}, "
+        detail = f"{r['samples_per_s']:.0f} batches of {r['batch_size']}/s, " if "chunk" not in r else f"chunks of {r['chunk']}, "
         console.print(f"replay {r['op']}: {detail}{r['transitions_per_s']:.3g} transitions/s")
     for note in notes:
         console.print(f"[yellow]note:[/yellow] {note}")
