@@ -13,7 +13,10 @@ Select them like a map: `map = "procedural:<family>"` (`procedural` alone is `mi
 - a list joined by `+`, e.g. `procedural:scattered+rooms`: one of the listed families, uniformly
   over the list, per episode; naming a family twice doubles its share
   (`procedural:scattered+scattered+rooms+rooms+aisles+narrow` is a third each of scattered worlds
-  and rooms, a sixth each of aisles and narrow passages).
+  and rooms, a sixth each of aisles and narrow passages);
+- the training map `train` in such a list (never alone): that draw is `train` itself, so
+  `procedural:train+train+train+rooms` mixes new rooms worlds into a quarter of the episodes
+  and keeps `train` for the rest.
 
 Every world is a native zenav map (common/maps.py), so the simulator ray-casts and collides
 against its exact geometry. Rooms and narrow passages are connected by construction (a doorway in
@@ -23,6 +26,7 @@ pocket now and then, so, as on any map, goals are drawn in the start's connected
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +37,10 @@ from zenav.common.maps import NavMap, map_from_dict
 PREFIX = "procedural"
 FAMILIES = ("scattered", "aisles", "rooms", "narrow")
 MIXED = "mixed"
+FIXED = ("train",)
+"""Built-in maps a `+` list may name beside the families: such a draw is that map itself, as it is (so
+`procedural:train+train+train+rooms` drives three episodes in four on `train` and one in a new rooms
+world). Only the training map: a test or validation map in a training mix would train on it."""
 SIZE = 10.0
 """Every procedural world is SIZE x SIZE metres (one SLAM grid shape for the whole batch)."""
 
@@ -46,10 +54,13 @@ def parse(map_name: str) -> str | None:
         return None
     family = text[len(PREFIX) + 1:]
     if "+" in family:
-        unknown = [name for name in family.split("+") if name not in FAMILIES]
+        listed = family.split("+")
+        unknown = [name for name in listed if name not in FAMILIES + FIXED]
         if unknown:
             raise ValueError(f"unknown procedural family {unknown[0]!r} in the list {family!r}; a list joins "
-                             f"{', '.join(FAMILIES)} with '+'")
+                             f"{', '.join(FAMILIES)} (and the fixed map {', '.join(FIXED)}) with '+'")
+        if all(name in FIXED for name in listed):
+            raise ValueError(f"procedural list {family!r} names no procedural family: use the map itself")
         return family
     if family not in FAMILIES + (MIXED,):
         raise ValueError(f"unknown procedural family {family!r}; choose one of {', '.join(FAMILIES + (MIXED,))} "
@@ -62,6 +73,8 @@ def generate(family: str, rng: np.random.Generator, narrow_width: float = 0.8) -
     if family == MIXED or "+" in family:  # mixed is the list of all four
         listed = FAMILIES if family == MIXED else family.split("+")
         family = listed[int(rng.integers(len(listed)))]
+    if family in FIXED:
+        return _fixed(family)
     build = {"scattered": _scattered, "aisles": _aisles, "rooms": _rooms, "narrow": _narrow}[family]
     data: dict[str, Any] = {"zenav_map": 1, "name": f"{PREFIX}:{family}", "bounds": [0.0, 0.0, SIZE, SIZE],
                             "walls": [], "rectangles": [], "circles": []}
@@ -70,6 +83,17 @@ def generate(family: str, rng: np.random.Generator, narrow_width: float = 0.8) -
     else:
         build(data, rng)
     return map_from_dict(data, Path(f"{PREFIX}:{family}"))
+
+
+@functools.lru_cache(maxsize=None)
+def _fixed(name: str) -> NavMap:
+    """A FIXED built-in map, loaded once per process (NavMap caches its rasters, so every draw shares them)."""
+    from zenav.common.maps import load_map
+
+    nav_map = load_map(name)
+    if tuple(nav_map.bounds) != (0.0, 0.0, SIZE, SIZE):  # one SLAM grid shape for the whole batch
+        raise ValueError(f"{name}: bounds {nav_map.bounds}, but a procedural mix needs {SIZE} x {SIZE} m")
+    return nav_map
 
 
 def _rect(data: dict, cx: float, cy: float, w: float, h: float, angle: float = 0.0) -> None:

@@ -38,6 +38,31 @@ def test_a_family_list_draws_each_listed_family_by_its_share():
     assert {batch.map_of(i).name for i in range(16)} == {"procedural:scattered", "procedural:aisles"}
 
 
+def test_the_training_map_mixes_in_as_itself_and_senses_as_on_its_own():
+    """`procedural:train+train+train+rooms`: about three draws in four are the `train` map itself (one object,
+    its rasters shared), the rest new rooms worlds; a robot there sees and collides as on `train`."""
+    assert procedural.parse("procedural:train+rooms") == "train+rooms"
+    for bad, match in (("procedural:train+train", "names no procedural family"),
+                       ("procedural:train+validation", "in the list"), ("procedural:train+cluttered", "in the list"),
+                       ("procedural:train", "unknown procedural family")):
+        with pytest.raises(ValueError, match=match):
+            procedural.parse(bad)
+    rng = np.random.default_rng(3)
+    worlds = [procedural.generate("train+train+train+rooms", rng) for _ in range(400)]
+    fixed = [w for w in worlds if w.name == "train"]
+    assert {w.name for w in worlds} == {"train", "procedural:rooms"}
+    assert abs(len(fixed) / 400 - 0.75) < 0.07  # 3/4 +- about 3 standard errors (0.022)
+    assert all(w is fixed[0] for w in fixed)
+    batch = NavBatch(EnvConfig(map="procedural:train+train+train+rooms"), 16)
+    alone = NavBatch(EnvConfig(map="train"), 1)
+    batch.reset(np.arange(16), np.random.default_rng(5))
+    on_train = [i for i in range(16) if batch.map_of(i).name == "train"]
+    assert on_train and len(on_train) < 16
+    i = on_train[0]
+    alone.reset(np.array([0]), np.random.default_rng(0), starts=batch.pose[i:i + 1], goals=batch.goal[i:i + 1])
+    np.testing.assert_allclose(batch.ranges[i], alone.ranges[0], atol=0.05)  # the same walls (0.01 m range noise)
+
+
 @pytest.mark.parametrize("family", procedural.FAMILIES)
 def test_every_family_gives_worlds_with_starts_and_reachable_goals(family):
     batch = NavBatch(EnvConfig(map=f"procedural:{family}", reward="dense"), 8)
