@@ -483,9 +483,13 @@ class SAC(Algorithm):
         self._step(self.actor_optimizer, actor_loss, list(self.actor.parameters()))
         self._actor_stepped()
 
-        alpha_loss = (-self.log_alpha.exp() * (log_pi.detach() + self.config.target_entropy)).mean()
+        with torch.no_grad():
+            alpha_loss = (-self.log_alpha.exp() * (log_pi + self.config.target_entropy)).mean()
         alpha_loss_value = _check_finite("SAC alpha loss", alpha_loss.item())
-        self._step(self.alpha_optimizer, alpha_loss, [self.log_alpha])
+        # d alpha_loss / d log_alpha is alpha_loss itself (d exp(x)/dx = exp(x)): set it rather than run
+        # autograd's engine over a scalar graph (the temperature's step 462 -> 236 us, one thread)
+        self.log_alpha.grad = alpha_loss.reshape(self.log_alpha.shape)
+        self.alpha_optimizer.step()
         return {"actor_loss": actor_loss_value, "alpha": self.log_alpha.exp().item(), "alpha_loss": alpha_loss_value,
                 "entropy": -log_pi.mean().item()}
 
