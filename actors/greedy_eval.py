@@ -4,9 +4,12 @@ It uses the same protocol (start and goals for a map) and the same episode loop 
 (zenav.actors.evaluate), so a point on the curve and a final evaluation measure the same thing.
 
 With an `executor` (the learner process passes a one-worker process pool, `eval_process_pool`)
-the episodes run in that process: an evaluation then costs the learner no CPU time and no GIL,
-only a core the actors leave idle (64 episodes on `validation` take ~7 s of one core, which a
-thread in the learner process took from its updates).
+the episodes run in that process, so an evaluation never holds the learner's GIL (64 episodes on
+`validation` take ~7 s of one core, which a thread in the learner process took from its
+updates). The worker runs at a lower priority (`EVAL_NICE`): where the learner and the actors keep
+every core busy (the default `zenav train` on two cores) the evaluation takes the time they leave
+rather than a fair share of theirs, so it finishes later in wall clock and training loses less.
+A curve point still belongs to the policy and env step count it was asked for.
 """
 
 from __future__ import annotations
@@ -32,6 +35,9 @@ log = logging.getLogger("zenav.eval")
 
 EVAL_TIMEOUT_S = 600.0
 """An evaluation in the worker process that takes longer than this counts as a hung worker."""
+EVAL_NICE = 10
+"""How much the evaluation worker lowers its scheduling priority (os.nice; Linux's weight for nice 10
+is about a tenth of nice 0's)."""
 
 
 class GreedyEvaluator:
@@ -109,8 +115,9 @@ def _episodes(msg: WeightsMessage, env_cfg: EnvConfig, nav_map: Any, start: Any,
 
 
 def _worker_setup(parent: int) -> None:
-    """The evaluation worker: one torch thread; Ctrl-C is the learner's to handle (it shuts the pool down), and
-    the worker exits by itself when the learner is gone (a kill -9 leaves no orphan behind)."""
+    """The evaluation worker: one torch thread, EVAL_NICE lower priority; Ctrl-C is the learner's to handle (it
+    shuts the pool down), and the worker exits by itself when the learner is gone (a kill -9 leaves no orphan
+    behind)."""
     import os
     import signal
     import time
@@ -118,6 +125,10 @@ def _worker_setup(parent: int) -> None:
     import torch
 
     torch.set_num_threads(1)
+    try:
+        os.nice(EVAL_NICE)
+    except (AttributeError, OSError):  # no os.nice on this platform: the evaluation runs at the learner's priority
+        pass
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     def watch_parent() -> None:

@@ -16,7 +16,7 @@ class Log:
         self.rows.append((step, values))
 
 
-def test_an_evaluation_in_its_own_process_gives_what_the_thread_gives_and_survives_a_dead_worker():
+def test_an_evaluation_in_its_own_process_gives_what_the_thread_gives_runs_niced_and_survives_a_dead_worker():
     msg = make_algorithm(algo_config("sac", "small", hidden=(16, 16), seed=3)).weights_message(7)
     env = EnvConfig(map="empty", reward="dense", max_steps=60)
     here = GreedyEvaluator(env, "empty", every=100, episodes=8, seed=0)
@@ -27,6 +27,11 @@ def test_an_evaluation_in_its_own_process_gives_what_the_thread_gives_and_surviv
         assert here.run(msg, 100, log_here) == there.run(msg, 100, log_there)
         assert log_here.rows == log_there.rows and log_there.rows[0][1]["eval/policy_version"] == 7
         assert there.next_at == 200 and there.history == here.history
+        import os  # noqa: PLC0415
+
+        from zenav.actors.greedy_eval import EVAL_NICE  # noqa: PLC0415
+
+        assert pool.submit(os.nice, 0).result() == min(19, os.nice(0) + EVAL_NICE)  # the worker yields to training
         for process in pool._processes.values():  # the worker dies (kill -9, out of memory...)
             process.kill()
             process.join(10)
