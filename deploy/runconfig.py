@@ -58,6 +58,14 @@ minutes), with the median of the last three snapshots 88.5% against 88.0%
 (docs/results/solve/confirm-weights-10min/ and screen-anneal-10min/). Every other algorithm and
 profile keeps 50 (the paper-sized actor is 2 MB a broadcast)."""
 
+FAST_SAC_MAP = "procedural:train+train+train+rooms"
+"""`zenav train`'s default training world for the small-profile SAC (when the config and flags name no
+map): `train` for three episodes in four and a new `rooms` world (common/procedural.py) for the fourth,
+per env and episode. Over five 10-minute seeds each, interleaved with the default of the day on
+`train`, it reached 95% on validation sooner and sat higher on it at the end
+(docs/results/solve/screen-mix-10min/). Every other algorithm and profile, `zenav experiment` and
+`--profile paper` train on `train`."""
+
 
 @dataclass
 class RunConfig:
@@ -308,6 +316,7 @@ def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | Non
         data["env"] = env
         data["learner"] = learner
         data["algo_overrides"] = check_fields(AlgoConfig, algo, f"{where} [algo]")
+    map_given = "map" in data or flags.get("map") is not None
     cfg = from_dict(RunConfig, data, where)
     changes = {k: v for k, v in flags.items() if v is not None}
     algo_changes = {k: changes.pop(k) for k in ("device", "bf16", "threads") if k in changes}
@@ -340,6 +349,8 @@ def load_run_config(path: str | Path | None, *, algo_flags: dict[str, Any] | Non
             cfg.algo_overrides = {**cfg.algo_overrides, "compile": True}
         if cfg.learner.weights_every is None:
             cfg.learner = dataclasses.replace(cfg.learner, weights_every=FAST_SAC_WEIGHTS_EVERY)
+        if not map_given:
+            cfg.map = FAST_SAC_MAP
     if cfg.learner.weights_every is None:  # everything else: the service's default, written out for config.json
         cfg.learner = dataclasses.replace(cfg.learner, weights_every=WEIGHTS_EVERY)
     validate_run_config(cfg)

@@ -1,6 +1,5 @@
 """One source of truth for a run's settings: TOML tables, flags, precedence and load-time checks."""
 
-import dataclasses
 import json
 
 import pytest
@@ -186,12 +185,27 @@ def test_every_shipped_config_loads_and_the_worlds_config_is_the_experiments(tmp
                                  profile="small", algo="sac", reward="dense", steps=160_000, table1=True,  # as `zenav experiment` loads it
                                  map="procedural:scattered+scattered+rooms+rooms+aisles+narrow")
     assert worlds.map == experiment.map and worlds.budget() == experiment.budget()
-    # the same learning settings; `zenav train` adds the split update where there are two cores and the
-    # compiled update graphs, which zenav experiment leaves off (runtime-only settings: learner/checkpoint.py
-    # RUNTIME_ONLY)
-    assert dataclasses.replace(worlds.algo_config(), split_update=False, compile=False) == experiment.algo_config()
+    # the same learning settings: the file pins the sequential, eager update that `zenav experiment` runs
+    # (`zenav train` would otherwise split it where there are two cores and compile it)
+    assert worlds.algo_config() == experiment.algo_config()
     assert worlds.learner == experiment.learner and worlds.env == experiment.env
     assert worlds.algo_config().critic_layer_norm and worlds.algo_config().buffer_size == 300_000
+
+
+def test_the_fast_sac_trains_in_the_train_and_rooms_mix_unless_a_map_is_named(tmp_path):
+    from zenav.deploy.runconfig import FAST_SAC_MAP
+
+    assert FAST_SAC_MAP == "procedural:train+train+train+rooms"
+    cfg = load_run_config(None)  # `zenav train` with nothing given
+    assert cfg.map == cfg.env.map == FAST_SAC_MAP and cfg.eval_map == "validation"
+    assert load_run_config(None, map="train").map == "train"  # --map train: the paper's world
+    (tmp_path / "m.toml").write_text('[run]\nmap = "train"\n')
+    assert load_run_config(tmp_path / "m.toml").map == "train"
+    (tmp_path / "e.toml").write_text('[env]\nmap = "sparse"\n')
+    assert load_run_config(tmp_path / "e.toml").map == "sparse"
+    assert load_run_config(None, algo="td3").map == "train"
+    assert load_run_config(None, profile="paper").map == "train"
+    assert load_run_config(None, table1=True).map == "train"  # `zenav experiment`'s grid, as before
 
 
 def test_the_fast_sac_compiles_its_update_graphs_on_the_cpu_and_what_is_given_wins(tmp_path):
