@@ -194,8 +194,8 @@ class SumTree:
     operations on B-element arrays, never a per-row Python loop. Sums are float64 and recomputed from
     the children on every change (never adjusted by differences), so they do not drift.
 
-    Measured (300 000 leaves, batches of 128, one core): a search 115 -> 64 us and a change 98 -> 35 us
-    against the heap kept to its root that it replaced."""
+    Measured in a full 300 000-row buffer (batches of 128, random masses, one core): a search 126 -> 91 us
+    and a change 100 -> 35 us against the heap kept to its root that it replaced."""
 
     TOP = 12
     """The default `top`: the level whose 4 096 sums are summed afresh per search (the fastest measured)."""
