@@ -161,14 +161,19 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
+def _open_on_the_cpu(key: str, algo_overrides: dict[str, Any]) -> bool:
+    """What the small SAC's CPU defaults (split update, compiled graphs) share: `key` not given, no
+    parallel update asked for (neither goes with it), the learner on the CPU."""
+    return key not in algo_overrides and not algo_overrides.get("parallel_update") and \
+        algo_overrides.get("device", "cpu") == "cpu"
+
+
 def split_by_default(algo_overrides: dict[str, Any]) -> bool:
     """Whether `zenav train`'s small SAC takes the split update (SAC's policy step in a process of its own):
     where the config leaves it open, on the CPU, beside no parallel update, with two or more cores. It
     made ~1.6x the updates per second and reached 80% on validation sooner (docs/results/solve/
     screen-split-10min/); on one core the two processes would only take turns."""
-    if "split_update" in algo_overrides or algo_overrides.get("parallel_update"):
-        return False
-    return algo_overrides.get("device", "cpu") == "cpu" and usable_cores() >= 2
+    return _open_on_the_cpu("split_update", algo_overrides) and usable_cores() >= 2
 
 
 def compile_by_default(algo_overrides: dict[str, Any]) -> bool:
@@ -176,9 +181,7 @@ def compile_by_default(algo_overrides: dict[str, Any]) -> bool:
     (`AlgoConfig.compile`): where the config leaves it open, on the CPU, beside no parallel update.
     It made more updates per second and passed the seventeenth screen and its confirmation seeds
     (docs/results/solve/screen-compile-10min/). A machine where compiling fails goes on eagerly."""
-    if "compile" in algo_overrides or algo_overrides.get("parallel_update"):
-        return False
-    return algo_overrides.get("device", "cpu") == "cpu"
+    return _open_on_the_cpu("compile", algo_overrides)
 
 
 def bf16_by_default(profile: str, device: str) -> bool:

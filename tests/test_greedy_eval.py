@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from zenav.actors.greedy_eval import GreedyEvaluator, eval_process_pool
+import os
+
+from zenav.actors.greedy_eval import EVAL_NICE, GreedyEvaluator, eval_process_pool
 from zenav.common.sim import EnvConfig
 from zenav.learner.algorithms import make_algorithm
 from zenav.learner.config import algo_config
@@ -27,10 +29,6 @@ def test_an_evaluation_in_its_own_process_gives_what_the_thread_gives_runs_niced
         assert here.run(msg, 100, log_here) == there.run(msg, 100, log_there)
         assert log_here.rows == log_there.rows and log_there.rows[0][1]["eval/policy_version"] == 7
         assert there.next_at == 200 and there.history == here.history
-        import os  # noqa: PLC0415
-
-        from zenav.actors.greedy_eval import EVAL_NICE  # noqa: PLC0415
-
         assert pool.submit(os.nice, 0).result() == min(19, os.nice(0) + EVAL_NICE)  # the worker yields to training
         for process in pool._processes.values():  # the worker dies (kill -9, out of memory...)
             process.kill()
