@@ -76,6 +76,41 @@ def make_optimizer(params: Iterable[torch.Tensor], lr: float) -> torch.optim.Ada
     return torch.optim.Adam(params, lr=lr, fused=True)
 
 
+def adam_step_scalar(optimizer: torch.optim.Adam, param: torch.Tensor, grad: float) -> None:
+    """One Adam step on the one-element `param` with gradient `grad`, in Python floats, on `optimizer`'s
+    own state (its `step`, `exp_avg`, `exp_avg_sq`, created as Adam creates them), so its state dict,
+    its checkpoints and a later `optimizer.step()` go on from it unchanged.
+
+    Adam's arithmetic (PyTorch's, without weight decay, amsgrad or maximize): m = b1 m + (1 - b1) g,
+    v = b2 v + (1 - b2) g^2, p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps). For SAC's
+    temperature, a scalar, `optimizer.step()` is almost all fixed overhead: the temperature's step, its
+    loss included, took 214 us with it and 63 us with this (one thread, seven interleaved windows of
+    2 000 steps, 2026-12-25). The results equal torch's float32 kernel's to float32 rounding (this
+    computes in float64).
+    """
+    if len(optimizer.param_groups) != 1 or optimizer.param_groups[0]["params"] != [param] or param.numel() != 1:
+        raise ValueError("adam_step_scalar takes an optimiser of one group holding only the one-element param")
+    group = optimizer.param_groups[0]
+    if group["weight_decay"] or group["amsgrad"] or group["maximize"]:
+        raise ValueError("adam_step_scalar does Adam without weight decay, amsgrad or maximize")
+    state = optimizer.state[param]
+    if not state:  # as Adam's first step makes them (a float32 step tensor for the fused kernel)
+        state["step"] = torch.zeros((), dtype=torch.float32, device=param.device)
+        state["exp_avg"] = torch.zeros_like(param, memory_format=torch.preserve_format)
+        state["exp_avg_sq"] = torch.zeros_like(param, memory_format=torch.preserve_format)
+    beta1, beta2 = group["betas"]
+    lr, eps = float(group["lr"]), group["eps"]
+    step = state["step"].item() + 1
+    m = beta1 * state["exp_avg"].item() + (1 - beta1) * grad
+    v = beta2 * state["exp_avg_sq"].item() + (1 - beta2) * grad * grad
+    value = param.item() - lr / (1 - beta1 ** step) * m / (math.sqrt(v) / math.sqrt(1 - beta2 ** step) + eps)
+    with torch.no_grad():
+        state["step"].fill_(step)
+        state["exp_avg"].fill_(m)
+        state["exp_avg_sq"].fill_(v)
+        param.fill_(value)
+
+
 def flush_denormals() -> None:
     """Flush denormal floats to zero on this thread (FTZ/DAZ); values above 1.2e-38 are unchanged.
 
@@ -486,10 +521,9 @@ class SAC(Algorithm):
         with torch.no_grad():
             alpha_loss = (-self.log_alpha.exp() * (log_pi + self.config.target_entropy)).mean()
         alpha_loss_value = _check_finite("SAC alpha loss", alpha_loss.item())
-        # d alpha_loss / d log_alpha is alpha_loss itself (d exp(x)/dx = exp(x)): set it rather than run
-        # autograd's engine over a scalar graph (the temperature's step 462 -> 236 us, one thread)
-        self.log_alpha.grad = alpha_loss.reshape(self.log_alpha.shape)
-        self.alpha_optimizer.step()
+        # d alpha_loss / d log_alpha is alpha_loss itself (d exp(x)/dx = exp(x)): no autograd over a scalar
+        # graph (462 -> 236 us), and Adam's step on the scalar in Python floats (214 -> 63 us, adam_step_scalar)
+        adam_step_scalar(self.alpha_optimizer, self.log_alpha, alpha_loss_value)
         return {"actor_loss": actor_loss_value, "alpha": self.log_alpha.exp().item(), "alpha_loss": alpha_loss_value,
                 "entropy": -log_pi.mean().item()}
 

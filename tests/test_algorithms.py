@@ -457,3 +457,50 @@ def test_a_critic_branch_that_fails_waits_for_the_actor_branch(monkeypatch):
 def test_parallel_update_is_for_sac_only():
     with pytest.raises(ValueError, match="parallel_update is for SAC"):
         algo_config("td3", "small", parallel_update=True)
+
+
+def test_the_scalar_adam_step_is_torchs_adam_and_shares_its_state():
+    """adam_step_scalar against torch's fused Adam over 300 steps of random gradients (a learning
+    rate changed half way, as an anneal does), then the two states swapped: each optimiser goes on
+    from the other's state dict as from its own."""
+    from zenav.learner.algorithms import adam_step_scalar, make_optimizer
+
+    rng = np.random.default_rng(3)
+    grads = rng.normal(0, 1, 300) * np.exp(rng.uniform(-6, 2, 300))  # gradients over eight decades
+    ours, theirs = torch.tensor(-1.2, requires_grad=True), torch.tensor(-1.2, requires_grad=True)
+    opt_ours, opt_theirs = make_optimizer([ours], 3e-4), make_optimizer([theirs], 3e-4)
+    for i, g in enumerate(grads):
+        if i == 150:
+            for opt in (opt_ours, opt_theirs):
+                opt.param_groups[0]["lr"] = 1e-3
+        adam_step_scalar(opt_ours, ours, float(g))
+        theirs.grad = torch.tensor(float(g))
+        opt_theirs.step()
+        # float32 parameters: each step may round one ulp apart, a random walk of ~1e-6 over 300 steps of ~1e-3
+        assert ours.item() == pytest.approx(theirs.item(), abs=1e-5), i
+    assert ours.item() != pytest.approx(-1.2, abs=1e-3)  # it moved: 300 steps of ~lr each
+    for key in ("step", "exp_avg", "exp_avg_sq"):
+        assert opt_ours.state[ours][key].dtype == opt_theirs.state[theirs][key].dtype
+        # torch's kernel computes in float32: gradients up to ~20 leave the moments ~1e-6 apart
+        assert opt_ours.state[ours][key].item() == pytest.approx(opt_theirs.state[theirs][key].item(), rel=1e-5)
+    # swapped: torch's step from our state, ours from torch's, the same gradient for both
+    a, b = torch.tensor(ours.item(), requires_grad=True), torch.tensor(ours.item(), requires_grad=True)
+    opt_a, opt_b = make_optimizer([a], 1e-3), make_optimizer([b], 1e-3)
+    opt_a.load_state_dict(opt_ours.state_dict())
+    opt_b.load_state_dict(opt_theirs.state_dict())
+    a.grad = torch.tensor(0.5)
+    opt_a.step()
+    adam_step_scalar(opt_b, b, 0.5)
+    assert opt_a.state[a]["step"].item() == opt_b.state[b]["step"].item() == 301
+    assert a.item() == pytest.approx(b.item(), abs=1e-6)
+
+
+def test_the_scalar_adam_step_refuses_what_it_does_not_do():
+    from zenav.learner.algorithms import adam_step_scalar
+
+    p, q = torch.tensor(0.0, requires_grad=True), torch.tensor(0.0, requires_grad=True)
+    with pytest.raises(ValueError, match="only the one-element"):
+        adam_step_scalar(torch.optim.Adam([p, q]), p, 1.0)
+    with pytest.raises(ValueError, match="weight decay"):
+        adam_step_scalar(torch.optim.Adam([p], weight_decay=0.1), p, 1.0)
+    assert p.item() == 0.0
