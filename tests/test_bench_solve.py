@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 from pathlib import Path
 
 import pytest
@@ -182,7 +183,7 @@ def test_runs_in_the_temporary_folder_are_deleted_once_recorded_and_a_failed_one
         "curve": curve, "reach": {f"{int(100 * th)}": solve.first_reach(curve, th) for th in solve.THRESHOLDS},
         "final": {name: {"success": 0.9} for name in solve.FINAL_MAPS}})
 
-    def train(seed, minutes, snapshot_every, train_args, run_dir):
+    def train(seed, minutes, snapshot_every, train_args, run_dir, name=None):
         run_dir.mkdir(parents=True)
         (run_dir / "train.log").write_text("trained")
         if seed == 2:
@@ -240,3 +241,36 @@ def test_a_reader_that_goes_away_is_not_an_error():
     # stdout goes to a pipe whose reader (`true`) has exited; stderr is what this test reads
     proc = subprocess.run(["bash", "-c", f"exec 3> >(true); sleep 0.2; {script}"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout == "" and proc.stderr == ""
+
+
+def test_a_progress_line_tells_the_budget_gone_the_snapshots_and_the_last_ones_updates(tmp_path: Path):
+    run = tmp_path / "run"
+    assert solve.progress_line(run, 30.0, 10) == "0.5 of 10 min, 0 snapshots"  # nothing kept yet, not even the folder
+    snaps = run / "snapshots"
+    snaps.mkdir(parents=True)
+    (snaps / "s000030-u000004672.pt").write_bytes(b"")
+    assert solve.progress_line(run, 45.0, 10) == "0.8 of 10 min, 1 snapshot, 4,672 updates at the last"
+    (snaps / "s000060-u000012001.pt").write_bytes(b"")
+    assert solve.progress_line(run, 66.0, 10) == "1.1 of 10 min, 2 snapshots, 12,001 updates at the last"
+    sb3 = tmp_path / "sb3" / "snapshots"  # SB3's: a zip, its counters in a JSON beside it
+    sb3.mkdir(parents=True)
+    (sb3 / "s000030.zip").write_bytes(b"")
+    (sb3 / "s000030.json").write_text(json.dumps({"updates": 2500, "env_steps": 3500}))
+    assert solve.progress_line(sb3.parent, 40.0, 10).endswith("1 snapshot, 2,500 updates at the last")
+    (sb3 / "s000060.zip").write_bytes(b"")
+    (sb3 / "s000060.json").write_text('{"upd')  # being written as the line is made
+    assert solve.progress_line(sb3.parent, 61.0, 10) == "1.0 of 10 min, 2 snapshots"
+
+
+def test_a_long_run_prints_progress_and_one_past_its_deadline_is_killed(tmp_path: Path, monkeypatch):
+    import sys
+
+    monkeypatch.setattr(solve, "PROGRESS_EVERY_S", 0.2)
+    seen: list[float] = []
+    solve._run_logged([sys.executable, "-c", "import time; time.sleep(1.0)"], tmp_path / "a.log", deadline_s=30,
+                      progress=seen.append)
+    assert len(seen) >= 2 and seen[0] >= 0.2 and all(b - a >= 0.15 for a, b in zip(seen, seen[1:]))  # one a 0.2 s
+    started = time.monotonic()
+    with pytest.raises(solve.SolveError, match="ran past 1 s"):
+        solve._run_logged([sys.executable, "-c", "import time; time.sleep(30)"], tmp_path / "b.log", deadline_s=1.0)
+    assert time.monotonic() - started < 10  # killed at its deadline, not waited for

@@ -164,28 +164,67 @@ def cpu_probe(seconds: float = 1.0, n: int = 128, clock: Callable[[], float] = t
     return 2 * n**3 * count / elapsed / 1e9
 
 
-def _run_logged(argv: list[str], log_path: Path, deadline_s: float) -> None:
+PROGRESS_EVERY_S = 60.0
+"""Seconds between the progress lines a training run prints while `bench solve` waits for it."""
+
+
+def progress_line(run_dir: Path, elapsed_s: float, minutes: float) -> str:
+    """Where a run stands: minutes of its budget gone, the snapshots it has kept, and the counters of
+    the latest (zenav's snapshot names carry its updates, SB3's sit in a JSON beside it)."""
+    snaps = _snapshots(run_dir)
+    line = f"{elapsed_s / 60:.1f} of {minutes:g} min, {len(snaps)} snapshot{'s' if len(snaps) != 1 else ''}"
+    if not snaps:
+        return line
+    last = snaps[-1]
+    updates = None
+    if "-u" in last.stem:
+        updates = int(last.stem.rsplit("-u", 1)[1])
+    elif last.with_suffix(".json").is_file():
+        try:
+            updates = int(json.loads(last.with_suffix(".json").read_text())["updates"])
+        except (ValueError, KeyError, TypeError):  # half written: the next line will have it
+            updates = None
+    return line + (f", {updates:,} updates at the last" if updates is not None else "")
+
+
+def _run_logged(argv: list[str], log_path: Path, deadline_s: float,
+                progress: Callable[[float], None] | None = None) -> None:
+    """Run argv with its output in log_path; every PROGRESS_EVERY_S seconds `progress(elapsed)`."""
+    started = time.monotonic()
     with log_path.open("w") as out:
         proc = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT)
-        try:
-            code = proc.wait(timeout=deadline_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-            raise SolveError(f"{' '.join(argv[:4])}... ran past {deadline_s:.0f} s; its log: {log_path}") from None
+        while True:
+            left = deadline_s - (time.monotonic() - started)
+            try:
+                code = proc.wait(timeout=max(0.0, min(left, PROGRESS_EVERY_S)))
+                break
+            except subprocess.TimeoutExpired:
+                if time.monotonic() - started >= deadline_s:
+                    proc.kill()
+                    proc.wait()
+                    raise SolveError(f"{' '.join(argv[:4])}... ran past {deadline_s:.0f} s; its log: {log_path}") from None
+                if progress is not None:
+                    progress(time.monotonic() - started)
     if code != 0:
         tail = log_path.read_text()[-1500:]
         raise SolveError(f"{' '.join(argv[:4])}... exited {code}; its log {log_path} ends:\n{tail}")
 
 
-def train_zenav(seed: int, minutes: float, snapshot_every: float, train_args: list[str], run_dir: Path) -> float:
-    """One `zenav train` from scratch; returns its launch time (time.time())."""
+def _printer(run_dir: Path, minutes: float, name: str) -> Callable[[float], None]:
+    return lambda elapsed: print(f"  {name}: {progress_line(run_dir, elapsed, minutes)}", file=sys.stderr, flush=True)
+
+
+def train_zenav(seed: int, minutes: float, snapshot_every: float, train_args: list[str], run_dir: Path,
+                name: str | None = None) -> float:
+    """One `zenav train` from scratch; returns its launch time (time.time()). With `name`, a progress
+    line under it every PROGRESS_EVERY_S seconds."""
     argv = [sys.executable, "-m", "zenav", "train", "--minutes", str(minutes), "--seed", str(seed),
             "--run-dir", str(run_dir), "--eval-every", "0", "--snapshot-every-s", str(snapshot_every),
             "--no-progress", "--run", f"solve{os.getpid()}", *train_args]
     run_dir.mkdir(parents=True, exist_ok=True)
     launched = time.time()
-    _run_logged(argv, run_dir / "train.log", deadline_s=minutes * 60 + 300)
+    _run_logged(argv, run_dir / "train.log", deadline_s=minutes * 60 + 300,
+                progress=_printer(run_dir, minutes, name) if name else None)
     return launched
 
 
@@ -221,13 +260,15 @@ def peer_settings(train_args: list[str]) -> dict[str, Any]:
     return settings
 
 
-def train_sb3(seed: int, minutes: float, snapshot_every: float, settings: dict[str, Any], run_dir: Path) -> float:
+def train_sb3(seed: int, minutes: float, snapshot_every: float, settings: dict[str, Any], run_dir: Path,
+              name: str | None = None) -> float:
     run_dir.mkdir(parents=True, exist_ok=True)
     launched = time.time()
     argv = [sys.executable, "-m", "zenav.deploy.bench.solve_sb3", json.dumps({
         "seed": seed, "seconds": minutes * 60, "snapshot_every": snapshot_every, "launched": launched,
         "out": str(run_dir), **settings})]
-    _run_logged(argv, run_dir / "train.log", deadline_s=minutes * 60 + 300)
+    _run_logged(argv, run_dir / "train.log", deadline_s=minutes * 60 + 300,
+                progress=_printer(run_dir, minutes, name) if name else None)
     return launched
 
 
@@ -351,12 +392,13 @@ def run(seeds: list[int], minutes: float, snapshot_every: float, train_args: lis
             probe_before = cpu_probe()
             t0 = time.time()
             if kind == "zenav":
-                launched = train_zenav(seed, minutes, snapshot_every, train_args, run_dir)
+                launched = train_zenav(seed, minutes, snapshot_every, train_args, run_dir, name=f"{label} {kind} seed {seed}")
                 env_cfg = None
             else:
                 from zenav.common.sim import EnvConfig
 
-                launched = train_sb3(seed, minutes, snapshot_every, settings, run_dir)  # type: ignore[arg-type]
+                launched = train_sb3(seed, minutes, snapshot_every, settings, run_dir,  # type: ignore[arg-type]
+                                     name=f"{label} {kind} seed {seed}")
                 env_cfg = EnvConfig(map=settings["map"], reward=settings["reward"])  # type: ignore[index]
             trained_s = time.time() - t0
             probe = {"before": round(probe_before, 2), "after": round(cpu_probe(), 2)}
