@@ -28,6 +28,8 @@ restart_backoff_s = 0.05  # a dead child comes back after 0.05, 0.1, 0.2... s (0
 [algo]
 threads = 1
 bf16 = false
+split_update = false  # SAC's sequential update: one learner process, no policy process to start and stop
+compile = false  # nor the compiler's imports (tests/test_split.py and test_train_two_core_end_to_end run the defaults)
 
 [learner]
 min_replay_size = 256
@@ -37,7 +39,7 @@ weights_every = 10
 log_every_s = 1.0
 checkpoint_every_s = 0.0
 """
-"""A tiny budget for system tests: small networks, short warm-up, no greedy evaluation."""
+"""A tiny budget for system tests: small networks, short warm-up, no greedy evaluation, the sequential update."""
 
 
 def free_port() -> int:
