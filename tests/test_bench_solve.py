@@ -220,6 +220,7 @@ def test_a_tiny_real_run_gives_a_curve_finals_a_summary_and_a_figure(tmp_path: P
     assert record["selected"]["t"] == max(p["t"] for p in record["curve"] if p["success"] == best)
     assert 0.0 <= record["selected"]["cluttered"] <= 1.0 and "| cluttered, best-on-val. snapshot |" in solve.results_table(out)
     assert summary["zenav"]["seeds"] == [0] and (out / "solve.png").stat().st_size > 1000
+    assert record["training"] and all("learner/updates" in row and "train/alpha" in row for row in record["training"])
     assert all(record["cpu_probe_gflops"][when] > 0.1 for when in ("before", "after"))  # the machine's speed beside the run
     resolved = record["resolved"]  # what the flags and the defaults of the day resolved to
     assert resolved["algo"]["hidden"] == [32, 32] and resolved["algo"]["learning_starts"] == 200
@@ -274,3 +275,16 @@ def test_a_long_run_prints_progress_and_one_past_its_deadline_is_killed(tmp_path
     with pytest.raises(solve.SolveError, match="ran past 1 s"):
         solve._run_logged([sys.executable, "-c", "import time; time.sleep(30)"], tmp_path / "b.log", deadline_s=1.0)
     assert time.monotonic() - started < 10  # killed at its deadline, not waited for
+
+
+def test_the_training_trace_is_the_last_metrics_row_before_each_snapshot(tmp_path: Path):
+    launched = 1000.0
+    rows = [{"time": launched + s, "learner/updates": u, "train/alpha": a, "episode/timeout_rate": 0.5, "other": 1}
+            for s, u, a in ((10, 100, 0.9), (25, 400, 0.51234567), (40, 900, 0.2), (55, 1500, 0.1))]
+    (tmp_path / "metrics.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + '\n{"time": 106')  # cut short
+    curve = [{"t": 5.0}, {"t": 30.0}, {"t": 60.0}]
+    trace = solve.training_trace(tmp_path, launched, curve)
+    # t = 5 s: no row yet, skipped; 30 s: the 25-s row; 60 s: the 55-s row; only TRACE_FIELDS, rounded
+    assert trace == [{"t": 25.0, "learner/updates": 400.0, "train/alpha": 0.5123, "episode/timeout_rate": 0.5},
+                     {"t": 55.0, "learner/updates": 1500.0, "train/alpha": 0.1, "episode/timeout_rate": 0.5}]
+    assert solve.training_trace(tmp_path / "sb3", launched, curve) == []  # no metrics: an SB3 run's folder

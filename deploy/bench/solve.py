@@ -143,7 +143,38 @@ def evaluate_run(kind: str, run_dir: Path, launched: float, episodes: int, env_c
     log(f"  {kind} selected on {VALIDATION}: {snaps[best].name} ({100 * selected['validation']:.1f}%) -> "
         f"{100 * selected['cluttered']:.1f}% on cluttered")
     return {"curve": curve, "reach": {f"{int(100 * th)}": first_reach(curve, th) for th in THRESHOLDS}, "final": final,
-            "selected": selected}
+            "selected": selected, **({"training": training_trace(run_dir, launched, curve)} if kind == "zenav" else {})}
+
+
+TRACE_FIELDS = ("learner/updates", "train/alpha", "train/entropy", "train/q_mean", "train/critic_loss",
+                "episode/success_rate", "episode/collision_rate", "episode/timeout_rate", "episode/length")
+"""The learner's metrics a zenav record keeps at each snapshot (`training`): what a run that did not
+learn was doing (a temperature that collapsed, episodes that time out rather than collide...)."""
+
+
+def training_trace(run_dir: Path, launched: float, curve: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """At each curve point, the last row of the run's metrics.jsonl written by then (TRACE_FIELDS,
+    rounded), with its seconds from launch; [] where the run wrote no metrics (SB3's)."""
+    path = run_dir / "metrics.jsonl"
+    if not path.is_file():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except ValueError:  # a last line cut short by the stop
+            continue
+    rows = [r for r in rows if isinstance(r.get("time"), (int, float))]
+    trace, i = [], 0
+    for point in curve:
+        while i < len(rows) and rows[i]["time"] - launched <= point["t"]:
+            i += 1
+        if i == 0:
+            continue  # no metrics row yet at this point
+        row = rows[i - 1]
+        trace.append({"t": round(row["time"] - launched, 1),
+                      **{k: round(float(row[k]), 4) for k in TRACE_FIELDS if isinstance(row.get(k), (int, float))}})
+    return trace
 
 
 def cpu_probe(seconds: float = 1.0, n: int = 128, clock: Callable[[], float] = time.perf_counter) -> float:
