@@ -88,9 +88,10 @@ def adam_step_scalar(optimizer: torch.optim.Adam, param: torch.Tensor, grad: flo
     2 000 steps, 2026-12-25). The results equal torch's float32 kernel's to float32 rounding (this
     computes in float64).
     """
-    if len(optimizer.param_groups) != 1 or optimizer.param_groups[0]["params"] != [param] or param.numel() != 1:
+    groups = optimizer.param_groups
+    if len(groups) != 1 or len(groups[0]["params"]) != 1 or groups[0]["params"][0] is not param or param.numel() != 1:
         raise ValueError("adam_step_scalar takes an optimiser of one group holding only the one-element param")
-    group = optimizer.param_groups[0]
+    group = groups[0]
     if group["weight_decay"] or group["amsgrad"] or group["maximize"]:
         raise ValueError("adam_step_scalar does Adam without weight decay, amsgrad or maximize")
     state = optimizer.state[param]
@@ -522,8 +523,13 @@ class SAC(Algorithm):
             alpha_loss = (-self.log_alpha.exp() * (log_pi + self.config.target_entropy)).mean()
         alpha_loss_value = _check_finite("SAC alpha loss", alpha_loss.item())
         # d alpha_loss / d log_alpha is alpha_loss itself (d exp(x)/dx = exp(x)): no autograd over a scalar
-        # graph (462 -> 236 us), and Adam's step on the scalar in Python floats (214 -> 63 us, adam_step_scalar)
-        adam_step_scalar(self.alpha_optimizer, self.log_alpha, alpha_loss_value)
+        # graph (462 -> 236 us), and on the CPU Adam's step on the scalar in Python floats (214 -> 63 us,
+        # adam_step_scalar); on a GPU the optimiser's own step, which reads nothing back to the host
+        if self.log_alpha.is_cuda:
+            self.log_alpha.grad = alpha_loss.reshape(self.log_alpha.shape)
+            self.alpha_optimizer.step()
+        else:
+            adam_step_scalar(self.alpha_optimizer, self.log_alpha, alpha_loss_value)
         return {"actor_loss": actor_loss_value, "alpha": self.log_alpha.exp().item(), "alpha_loss": alpha_loss_value,
                 "entropy": -log_pi.mean().item()}
 

@@ -501,6 +501,8 @@ def test_the_scalar_adam_step_refuses_what_it_does_not_do():
     p, q = torch.tensor(0.0, requires_grad=True), torch.tensor(0.0, requires_grad=True)
     with pytest.raises(ValueError, match="only the one-element"):
         adam_step_scalar(torch.optim.Adam([p, q]), p, 1.0)
+    with pytest.raises(ValueError, match="only the one-element"):  # another tensor, equal in value
+        adam_step_scalar(torch.optim.Adam([q]), p, 1.0)
     with pytest.raises(ValueError, match="weight decay"):
         adam_step_scalar(torch.optim.Adam([p], weight_decay=0.1), p, 1.0)
     assert p.item() == 0.0
