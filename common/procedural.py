@@ -9,7 +9,11 @@ Select them like a map: `map = "procedural:<family>"` (`procedural` alone is `mi
   0.9-1.4 m wide in every wall between neighbouring rooms, and a small piece of furniture in some;
 - `narrow`: two or three partitions across the map, each passable through one gap of
   `narrow_width` to `narrow_width` + 0.4 m only, with a few posts away from the gaps;
-- `mixed`: one of the four above, uniformly, per episode;
+- `stubs`: 4-7 thin wall stubs 1.5-4 m long with free ends, most from the outer wall inwards, the
+  rest free-standing (some at an angle); two in five end in a short return (an L that makes a
+  bay behind the free end), with a few posts and boxes;
+- `mixed`: one of the first four above (`scattered`, `aisles`, `rooms`, `narrow`), uniformly, per
+  episode (`stubs`, added later, is drawn only when named, so `mixed` draws the worlds it always drew);
 - a list joined by `+`, e.g. `procedural:scattered+rooms`: one of the listed families, uniformly
   over the list, per episode; naming a family twice doubles its share
   (`procedural:scattered+scattered+rooms+rooms+aisles+narrow` is a third each of scattered worlds
@@ -35,8 +39,10 @@ import numpy as np
 from zenav.common.maps import NavMap, map_from_dict
 
 PREFIX = "procedural"
-FAMILIES = ("scattered", "aisles", "rooms", "narrow")
+FAMILIES = ("scattered", "aisles", "rooms", "narrow", "stubs")
 MIXED = "mixed"
+MIXED_FAMILIES = ("scattered", "aisles", "rooms", "narrow")
+"""What `mixed` draws from: the four families it has always drawn, so its runs stay reproducible."""
 FIXED = ("train",)
 """Built-in maps a `+` list may name beside the families: such a draw is that map itself, as it is (so
 `procedural:train+train+train+rooms` drives three episodes in four on `train` and one in a new rooms
@@ -70,12 +76,12 @@ def parse(map_name: str) -> str | None:
 
 def generate(family: str, rng: np.random.Generator, narrow_width: float = 0.8) -> NavMap:
     """One world of `family` (mixed, or a `+` list, draws the family first); its name says which family it is."""
-    if family == MIXED or "+" in family:  # mixed is the list of all four
-        listed = FAMILIES if family == MIXED else family.split("+")
+    if family == MIXED or "+" in family:  # mixed is the list of MIXED_FAMILIES
+        listed = MIXED_FAMILIES if family == MIXED else family.split("+")
         family = listed[int(rng.integers(len(listed)))]
     if family in FIXED:
         return _fixed(family)
-    build = {"scattered": _scattered, "aisles": _aisles, "rooms": _rooms, "narrow": _narrow}[family]
+    build = {"scattered": _scattered, "aisles": _aisles, "rooms": _rooms, "narrow": _narrow, "stubs": _stubs}[family]
     data: dict[str, Any] = {"zenav_map": 1, "name": f"{PREFIX}:{family}", "bounds": [0.0, 0.0, SIZE, SIZE],
                             "walls": [], "rectangles": [], "circles": []}
     if family == "narrow":
@@ -188,3 +194,71 @@ def _narrow(data: dict, rng: np.random.Generator, narrow_width: float) -> None:
             if np.hypot(*(gaps_xy - p).T).min() > 1.2:
                 data["circles"].append({"center": [float(p[0]), float(p[1])], "radius": float(rng.uniform(0.15, 0.3))})
                 break
+
+
+_INWARD = {0: ((None, 0.0), (0.0, 1.0)), 1: ((SIZE, None), (-1.0, 0.0)),
+           2: ((None, SIZE), (0.0, -1.0)), 3: ((0.0, None), (1.0, 0.0))}
+"""The outer wall's sides (bottom, right, top, left): a base point's fixed coordinate and the inward direction."""
+
+
+def _stubs(data: dict, rng: np.random.Generator) -> None:
+    """Thin wall stubs with free ends: the skill `validation`'s worst goals ask for (going round a free end
+    into the bay behind it, docs/results/solve/failures/), on layouts of their own every episode.
+
+    A stub (with its return) is redrawn, up to 20 times, while it passes within 0.7 m of a stub already
+    placed, so stubs neither cross nor leave slits the robot cannot drive through."""
+    placed: list[tuple[np.ndarray, np.ndarray]] = []
+    for _ in range(int(rng.integers(4, 8))):
+        for _attempt in range(20):
+            pieces = _one_stub(rng)
+            if all(_segment_gap(a, b, c, d) >= 0.7 for a, b in pieces for c, d in placed):
+                break
+        else:
+            continue  # no room left for this one
+        placed += pieces
+        for a, b in pieces:
+            data["walls"].append([float(a[0]), float(a[1]), float(b[0]), float(b[1])])
+    for _ in range(int(rng.integers(3, 7))):  # a few posts and boxes
+        cx, cy = rng.uniform(0.8, SIZE - 0.8, 2)
+        if rng.random() < 0.5:
+            data["circles"].append({"center": [float(cx), float(cy)], "radius": float(rng.uniform(0.2, 0.4))})
+        else:
+            _rect(data, cx, cy, rng.uniform(0.3, 0.9), rng.uniform(0.3, 0.9), rng.uniform(0, 180))
+
+
+def _one_stub(rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
+    """One stub 1.5-4 m long (two in three from the outer wall inwards, at least 1.5 m from a corner; the
+    rest free-standing, one in three of those at any angle), and in two of five a return 0.8-1.8 m long
+    at its free end, to either side."""
+    length = rng.uniform(1.5, 4.0)
+    if rng.random() < 0.65:
+        (bx, by), inward = _INWARD[int(rng.integers(4))]
+        along = rng.uniform(1.5, SIZE - 1.5)
+        base = np.array([along if bx is None else bx, along if by is None else by])
+        direction = np.array(inward)
+    else:
+        angle = rng.uniform(0, np.pi) if rng.random() < 1 / 3 else (np.pi / 2) * int(rng.integers(2))
+        direction = np.array([np.cos(angle), np.sin(angle)])
+        base = rng.uniform(2.0, SIZE - 2.0, 2) - direction * length / 2
+    tip = np.clip(base + direction * length, 0.3, SIZE - 0.3)
+    pieces = [(base, tip)]
+    if rng.random() < 0.4:
+        side = np.array([-direction[1], direction[0]]) * (1 if rng.random() < 0.5 else -1)
+        pieces.append((tip, np.clip(tip + side * rng.uniform(0.8, 1.8), 0.3, SIZE - 0.3)))
+    return pieces
+
+
+def _segment_gap(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> float:
+    """The distance between segments ab and cd (0 where they cross)."""
+    def cross(o, p, q):
+        return (p[0] - o[0]) * (q[1] - o[1]) - (p[1] - o[1]) * (q[0] - o[0])
+
+    if cross(a, b, c) * cross(a, b, d) < 0 and cross(c, d, a) * cross(c, d, b) < 0:
+        return 0.0
+
+    def to_segment(p, s0, s1):
+        v = s1 - s0
+        t = np.clip(np.dot(p - s0, v) / max(np.dot(v, v), 1e-12), 0.0, 1.0)
+        return float(np.hypot(*(p - s0 - t * v)))
+
+    return min(to_segment(a, c, d), to_segment(b, c, d), to_segment(c, a, b), to_segment(d, a, b))

@@ -34,7 +34,7 @@ MOVER_MOTIONS = ("turns", "waypoints")
 class EnvConfig:
     map: str = "train"
     """Built-in map name (train, sparse, cluttered, validation, empty, rooms; each also as X-dynamic),
-    procedural:<scattered|aisles|rooms|narrow|mixed>, or a native/ROS map YAML path."""
+    procedural:<scattered|aisles|rooms|narrow|stubs|mixed>, or a native/ROS map YAML path."""
     reward: str = "dense"
     """sparse | slam | dense (Table 2)."""
     dt: float = 0.1

@@ -160,3 +160,46 @@ def test_check_env_on_procedural_worlds_with_movers_and_the_run_records_the_fami
         check_env(env, skip_render_check=False)
     cfg = load_run_config(None, map="procedural:rooms")
     assert cfg.to_dict()["map"] == "procedural:rooms" and cfg.env_config().map == "procedural:rooms"
+
+
+def test_segment_gap_on_hand_made_segments():
+    gap = procedural._segment_gap
+    a = np.array
+    assert gap(a([0, 0]), a([2, 0]), a([1, -1]), a([1, 1])) == 0.0  # crossing
+    assert gap(a([0, 0]), a([2, 0]), a([0, 1]), a([2, 1])) == pytest.approx(1.0)  # parallel, 1 m apart
+    assert gap(a([0, 0]), a([2, 0]), a([3, 0]), a([5, 0])) == pytest.approx(1.0)  # in line, end to end
+    assert gap(a([0, 0]), a([2, 0]), a([1, 0.5]), a([1, 3])) == pytest.approx(0.5)  # a T short of touching
+    assert gap(a([0, 0]), a([2, 0]), a([2, 0]), a([2, 2])) == pytest.approx(0.0)  # an L's corner
+
+
+def test_stubs_have_free_ends_and_keep_apart():
+    rng = np.random.default_rng(4)
+    returns = 0
+    for _ in range(40):
+        data = {"walls": [], "rectangles": [], "circles": []}
+        procedural._stubs(data, rng)
+        walls = [(np.array(w[:2]), np.array(w[2:])) for w in data["walls"]]
+        assert 3 <= len(walls) <= 14 and 3 <= len(data["circles"]) + len(data["rectangles"]) <= 6
+        for a, b in walls:
+            assert 0.8 - 1e-9 <= np.hypot(*(b - a)) <= 4.0 + 1e-9
+            assert np.all((np.r_[a, b] >= 0) & (np.r_[a, b] <= procedural.SIZE))
+        # pieces that share an end are one stub and its return; any other two are at least 0.7 m apart
+        for i, (a, b) in enumerate(walls):
+            for c, d in walls[i + 1:]:
+                joined = any(np.allclose(p, q) for p in (a, b) for q in (c, d))
+                returns += joined
+                assert joined or procedural._segment_gap(a, b, c, d) >= 0.7 - 1e-9
+        # a free end: an end off the outer wall and shared with no other piece, at least 0.7 m from all others
+        free = [p for a, b in walls for p in (a, b)
+                if 0.0 < p.min() and p.max() < procedural.SIZE
+                and sum(np.allclose(p, q) for c, d in walls for q in (c, d)) == 1]
+        assert len(free) >= 3
+    assert returns >= 20  # about two stubs in five end in a return: ~40 in 40 worlds
+
+
+def test_mixed_draws_the_four_families_it_always_drew():
+    rng = np.random.default_rng(5)
+    names = {procedural.generate("mixed", rng).name for _ in range(300)}
+    assert names == {f"procedural:{f}" for f in procedural.MIXED_FAMILIES}
+    assert "stubs" in procedural.FAMILIES and "stubs" not in procedural.MIXED_FAMILIES
+    assert procedural.generate("train+stubs", np.random.default_rng(0)).name in ("train", "procedural:stubs")
