@@ -58,12 +58,14 @@ minutes), with the median of the last three snapshots 88.5% against 88.0%
 (docs/results/solve/confirm-weights-10min/ and screen-anneal-10min/). Every other algorithm and
 profile keeps 50 (the paper-sized actor is 2 MB a broadcast)."""
 
-FAST_SAC_MAP = "procedural:train+train+train+rooms"
+FAST_SAC_MAP = "procedural:train+train+train+rooms+stubs"
 """`zenav train`'s default training world for the small-profile SAC (when the config and flags name no
-map): `train` for three episodes in four and a new `rooms` world (common/procedural.py) for the fourth,
-per env and episode. Over five 10-minute seeds each, interleaved with the default of the day on
+map): `train` for three episodes in five, a new `rooms` world for the fourth and a new `stubs` world
+(thin wall stubs with free ends, common/procedural.py) for the fifth, per env and episode. The rooms
+share was adopted first: over five 10-minute seeds each, interleaved with the default of the day on
 `train`, it reached 95% on validation sooner and sat higher on it at the end
-(docs/results/solve/screen-mix-10min/). Every other algorithm and profile, `zenav experiment` and
+(docs/results/solve/screen-mix-10min/); the stubs share then did the same against that mix
+(docs/results/solve/screen-stubs-10min/). Every other algorithm and profile, `zenav experiment` and
 `--profile paper` train on `train`."""
 
 

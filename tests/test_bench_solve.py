@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from zenav.deploy.bench import solve
+from zenav.deploy.runconfig import FAST_SAC_MAP
 
 
 def _curve(points):
@@ -144,7 +145,7 @@ def test_peer_gets_the_zenav_runs_network_batch_and_rates():
     assert settings["hidden"] == [64, 64] and settings["batch_size"] == 64 and settings["buffer_size"] == 300_000
     assert solve.peer_settings(["--buffer-size", "50000"])["buffer_size"] == 50_000  # SB3 gets the run's replay capacity
     assert settings["lr"] == 1e-3 and settings["target_entropy"] == -3.0
-    assert settings["map"] == "procedural:train+train+train+rooms"  # the run's training world, whatever it is
+    assert settings["map"] == FAST_SAC_MAP  # the run's training world, whatever it is
     assert solve.peer_settings(["--map", "train"])["map"] == "train"
     assert settings["n_step"] == 3 and solve.peer_settings(["--n-step", "1"])["n_step"] == 1  # SB3 gets the same returns
     with pytest.raises(solve.SolveError, match="one learning rate"):
@@ -224,7 +225,7 @@ def test_a_tiny_real_run_gives_a_curve_finals_a_summary_and_a_figure(tmp_path: P
     assert all(record["cpu_probe_gflops"][when] > 0.1 for when in ("before", "after"))  # the machine's speed beside the run
     resolved = record["resolved"]  # what the flags and the defaults of the day resolved to
     assert resolved["algo"]["hidden"] == [32, 32] and resolved["algo"]["learning_starts"] == 200
-    assert resolved["algo"]["n_step"] == 3 and resolved["samples_per_insert"] == 64.0 and resolved["map"] == "procedural:train+train+train+rooms"
+    assert resolved["algo"]["n_step"] == 3 and resolved["samples_per_insert"] == 64.0 and resolved["map"] == FAST_SAC_MAP
     # resumable: a second call with the same label and settings finds the seed done and trains nothing
     again = solve.run([0], 0.25, 5.0, ["--hidden", "32,32", "--learning-starts", "200"], "tiny", out, peer="none", episodes=8)
     assert again["zenav"] == summary["zenav"]

@@ -192,10 +192,10 @@ def test_every_shipped_config_loads_and_the_worlds_config_is_the_experiments(tmp
     assert worlds.algo_config().critic_layer_norm and worlds.algo_config().buffer_size == 300_000
 
 
-def test_the_fast_sac_trains_in_the_train_and_rooms_mix_unless_a_map_is_named(tmp_path):
+def test_the_fast_sac_trains_in_the_train_rooms_and_stubs_mix_unless_a_map_is_named(tmp_path):
     from zenav.deploy.runconfig import FAST_SAC_MAP
 
-    assert FAST_SAC_MAP == "procedural:train+train+train+rooms"
+    assert FAST_SAC_MAP == "procedural:train+train+train+rooms+stubs"
     cfg = load_run_config(None)  # `zenav train` with nothing given
     assert cfg.map == cfg.env.map == FAST_SAC_MAP and cfg.eval_map == "validation"
     assert load_run_config(None, map="train").map == "train"  # --map train: the paper's world
