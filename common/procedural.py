@@ -206,7 +206,8 @@ def _stubs(data: dict, rng: np.random.Generator) -> None:
     into the bay behind it, docs/results/solve/failures/), on layouts of their own every episode.
 
     A stub (with its return) is redrawn, up to 20 times, while it passes within 0.7 m of a stub already
-    placed, so stubs neither cross nor leave slits the robot cannot drive through."""
+    placed, so stubs neither cross nor leave slits between them the robot cannot drive through (a free
+    end may still stop 0.3 m short of the outer wall, a dead end like any other)."""
     placed: list[tuple[np.ndarray, np.ndarray]] = []
     for _ in range(int(rng.integers(4, 8))):
         for _attempt in range(20):
