@@ -222,3 +222,24 @@ def test_trajectory_figure_colours_each_path_by_its_outcome(tmp_path: Path) -> N
     assert pixels("sc", "success") > 20 and pixels("sc", "collision") > 20
     assert pixels("ss", "collision") == 0 and pixels("cc", "success") == 0
     assert pixels("ts", "timeout") > 20
+
+
+def test_draw_map_draws_walls_black_and_discs_grey(tmp_path: Path) -> None:
+    import cv2
+
+    from zenav.common.maps import map_from_dict
+    from zenav.deploy.experiment.report_figures import _plt, _save, draw_map
+
+    nav_map = map_from_dict({"zenav_map": 1, "name": "t", "bounds": [0, 0, 10, 10], "walls": [[2, 5, 8, 5]],
+                             "circles": [{"center": [5, 8], "radius": 1.0}]}, tmp_path / "t.yaml")
+    fig = _plt().figure(figsize=(4, 4))
+    ax = fig.add_axes((0, 0, 1, 1))  # the axes fill the figure: pixel (col, row) = (40 x, 400 - 40 y) at dpi 100
+    ax.axis("off")
+    draw_map(ax, nav_map)
+    fig.savefig(tmp_path / "map.png", dpi=100)
+    _plt().close(fig)
+    rgb = cv2.imread(str(tmp_path / "map.png"))[..., ::-1].astype(int)
+    assert rgb.shape[:2] == (400, 400)
+    assert rgb[199:202, 200].max(axis=1).min() < 60 and rgb[199:202, 100].max(axis=1).min() < 60  # the wall y = 5 at x = 5, 2.5
+    assert abs(rgb[80, 200] - 105).max() < 10  # the disc's centre (5, 8): dimgray (105, 105, 105)
+    assert rgb[300, 200].min() > 245 and rgb[200, 360].min() > 245  # off the wall (y = 2.5; x = 9 on y = 5): white

@@ -111,12 +111,19 @@ def _load_nav_map(map_name: str) -> tuple[Any, str]:
 
 
 def draw_map(ax: Any, nav_map: Any) -> None:
-    """The map's walls (black lines) and discs (grey) on `ax`, its limits set to the map's bounds."""
+    """The map's walls (black lines) and discs (grey) on `ax`, its limits set to the map's bounds.
+
+    The walls go in as one LineCollection and the discs as one PatchCollection, not an artist each
+    (a map has tens of segments, and the trajectories figure draws it in every panel)."""
     plt = _plt()
-    for x1, y1, x2, y2 in np.asarray(nav_map.segments).reshape(-1, 4):
-        ax.plot([x1, x2], [y1, y2], color="black", linewidth=1)
-    for cx, cy, radius in np.asarray(nav_map.circles).reshape(-1, 3):
-        ax.add_patch(plt.Circle((cx, cy), radius, color="dimgray"))
+    from matplotlib.collections import LineCollection, PatchCollection
+
+    segments = np.asarray(nav_map.segments, dtype=float).reshape(-1, 2, 2)
+    if len(segments):
+        ax.add_collection(LineCollection(segments, colors="black", linewidths=1))
+    discs = [plt.Circle((cx, cy), radius) for cx, cy, radius in np.asarray(nav_map.circles).reshape(-1, 3)]
+    if discs:
+        ax.add_collection(PatchCollection(discs, facecolor="dimgray", edgecolor="dimgray"))
     xmin, ymin, xmax, ymax = nav_map.bounds
     ax.set_xlim(xmin, xmax)
     ax.set_ylim(ymin, ymax)
@@ -166,7 +173,7 @@ def figure_trajectories(path: Path, results: list[EvalResult], map_name: str) ->
         ax.axis("off")
     fig.suptitle(f"Trajectories on '{map_label(map_name)}'" + ("" if nav_map is not None else " (map not drawn)")
                  + ("\n" if columns == 1 else "  ") + "green: success, red: collision, orange: timeout", fontsize=9)  # fmt: skip
-    _save(fig, path)
+    _save(fig, path, rect=(0, 0, 1, 1 - 0.45 / fig.get_figheight()))  # room for the title above the first row's
     return note
 
 
