@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from zenav.common.lidar import distance_to_obstacles
 from zenav.common.maps import NavMap, map_from_dict
 
 PREFIX = "procedural"
@@ -196,11 +197,6 @@ def _narrow(data: dict, rng: np.random.Generator, narrow_width: float) -> None:
                 break
 
 
-_INWARD = {0: ((None, 0.0), (0.0, 1.0)), 1: ((SIZE, None), (-1.0, 0.0)),
-           2: ((None, SIZE), (0.0, -1.0)), 3: ((0.0, None), (1.0, 0.0))}
-"""The outer wall's sides (bottom, right, top, left): a base point's fixed coordinate and the inward direction."""
-
-
 def _stubs(data: dict, rng: np.random.Generator) -> None:
     """Thin wall stubs with free ends: the skill `validation`'s worst goals ask for (going round a free end
     into the bay behind it, docs/results/solve/failures/), on layouts of their own every episode.
@@ -233,10 +229,11 @@ def _one_stub(rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
     at its free end, to either side."""
     length = rng.uniform(1.5, 4.0)
     if rng.random() < 0.65:
-        (bx, by), inward = _INWARD[int(rng.integers(4))]
+        side = int(rng.integers(4))  # bottom, right, top, left: the base on that side, pointing inwards
         along = rng.uniform(1.5, SIZE - 1.5)
-        base = np.array([along if bx is None else bx, along if by is None else by])
-        direction = np.array(inward)
+        base, direction = [((along, 0.0), (0.0, 1.0)), ((SIZE, along), (-1.0, 0.0)),
+                           ((along, SIZE), (0.0, -1.0)), ((0.0, along), (1.0, 0.0))][side]
+        base, direction = np.array(base), np.array(direction)
     else:
         angle = rng.uniform(0, np.pi) if rng.random() < 1 / 3 else (np.pi / 2) * int(rng.integers(2))
         direction = np.array([np.cos(angle), np.sin(angle)])
@@ -250,16 +247,13 @@ def _one_stub(rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def _segment_gap(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> float:
-    """The distance between segments ab and cd (0 where they cross)."""
+    """The distance between segments ab and cd: 0 where they cross, else the nearest of an end to the
+    other segment (lidar.distance_to_obstacles, the simulator's own point-to-segment distance)."""
     def cross(o, p, q):
         return (p[0] - o[0]) * (q[1] - o[1]) - (p[1] - o[1]) * (q[0] - o[0])
 
     if cross(a, b, c) * cross(a, b, d) < 0 and cross(c, d, a) * cross(c, d, b) < 0:
         return 0.0
-
-    def to_segment(p, s0, s1):
-        v = s1 - s0
-        t = np.clip(np.dot(p - s0, v) / max(np.dot(v, v), 1e-12), 0.0, 1.0)
-        return float(np.hypot(*(p - s0 - t * v)))
-
-    return min(to_segment(a, c, d), to_segment(b, c, d), to_segment(c, a, b), to_segment(d, a, b))
+    no_circles = np.zeros((0, 3))
+    return float(min(distance_to_obstacles(np.array([a, b], dtype=float), np.r_[c, d][None].astype(float), no_circles).min(),
+                     distance_to_obstacles(np.array([c, d], dtype=float), np.r_[a, b][None].astype(float), no_circles).min()))

@@ -524,7 +524,8 @@ class SAC(Algorithm):
         alpha_loss_value = _check_finite("SAC alpha loss", alpha_loss.item())
         # d alpha_loss / d log_alpha is alpha_loss itself (d exp(x)/dx = exp(x)): no autograd over a scalar
         # graph (462 -> 236 us), and on the CPU Adam's step on the scalar in Python floats (214 -> 63 us,
-        # adam_step_scalar); on a GPU the optimiser's own step, which reads nothing back to the host
+        # adam_step_scalar); on a GPU the optimiser's own step, whose kernels queue without the scalar step's
+        # four reads of device values (the losses' own .item() reads stay, for the divergence check)
         if self.log_alpha.is_cuda:
             self.log_alpha.grad = alpha_loss.reshape(self.log_alpha.shape)
             self.alpha_optimizer.step()

@@ -228,7 +228,7 @@ def test_draw_map_draws_walls_black_and_discs_grey(tmp_path: Path) -> None:
     import cv2
 
     from zenav.common.maps import map_from_dict
-    from zenav.deploy.experiment.report_figures import _plt, _save, draw_map
+    from zenav.deploy.experiment.report_figures import _plt, draw_map
 
     nav_map = map_from_dict({"zenav_map": 1, "name": "t", "bounds": [0, 0, 10, 10], "walls": [[2, 5, 8, 5]],
                              "circles": [{"center": [5, 8], "radius": 1.0}]}, tmp_path / "t.yaml")

@@ -173,7 +173,7 @@ def figure_trajectories(path: Path, results: list[EvalResult], map_name: str) ->
         ax.axis("off")
     fig.suptitle(f"Trajectories on '{map_label(map_name)}'" + ("" if nav_map is not None else " (map not drawn)")
                  + ("\n" if columns == 1 else "  ") + "green: success, red: collision, orange: timeout", fontsize=9)  # fmt: skip
-    _save(fig, path, rect=(0, 0, 1, 1 - 0.45 / fig.get_figheight()))  # room for the title above the first row's
+    _save(fig, path, rect=(0, 0, 1, 1 - 0.45 / fig.get_figheight()))  # room for the title above the first row of panels
     return note
 
 
